@@ -1,0 +1,1 @@
+"""What the general-purpose cores do around the RTE: ray generation and shading."""

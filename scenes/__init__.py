@@ -1,0 +1,1 @@
+"""Camera presets (``cameras.toml``) for the built-in scenes and the benchmark meshes."""
