@@ -1,0 +1,53 @@
+/* Child BVH traversal step (SPEC §2): test both children's boxes (12 plane tests) and descend
+ * only into the children a ray hits, the nearer entry first. */
+#ifndef RTECL_CBVH_H
+#define RTECL_CBVH_H
+#include "trav.h"
+
+inline __global const CbvhNode *cbvh_node(__global const uchar *image, uint ref)
+{
+    return (__global const CbvhNode *)(image + image_header(image)->node_offset) + REF_INDEX(ref);
+}
+
+/* Child boxes are tested below the root, so the root's own box (the scene's) is tested here. */
+inline uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+                       float near[PACKET], float far[PACKET])
+{
+    __global const ImageHeader *h = image_header(image);
+    for (int i = 0; i < PACKET; ++i) box_clip_g(&p[i], h->lo, h->hi, &near[i], &far[i]);
+    return MAKE_REF(REF_INNER, h->root);
+}
+
+/* A child with count 0 and ref 0 would point at the root: it marks an empty child. */
+inline uint cbvh_child_ref(uint ref, uint count)
+{
+    return count ? MAKE_LEAF_RANGE(ref, count) : MAKE_REF(REF_INNER, ref);
+}
+
+inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+                      float near[PACKET], float far[PACKET], StackEntry *pushed)
+{
+    __global const CbvhNode *n = cbvh_node(image, *ref);
+    const int empty1 = n->count1 == 0 && n->ref1 == 0;
+    float n0[PACKET], f0[PACKET], n1[PACKET], f1[PACKET];
+    int votes = 0;
+    for (int i = 0; i < PACKET; ++i) {
+        n0[i] = n1[i] = near[i];
+        f0[i] = f1[i] = far[i];
+        if (near[i] <= far[i]) {
+            box_clip_g(&p[i], n->lo0, n->hi0, &n0[i], &f0[i]);
+            box_clip_g(&p[i], n->lo1, n->hi1, &n1[i], &f1[i]);
+            if (empty1) { n1[i] = INFINITY; f1[i] = -INFINITY; }
+            if (n0[i] <= f0[i] && n1[i] <= f1[i]) votes += VOTE(n1[i] < n0[i]);
+        }
+    }
+    return step_children(cbvh_child_ref(n->ref0, n->count0), cbvh_child_ref(n->ref1, n->count1),
+                         n0, f0, n1, f1, votes > 0, ref, near, far, pushed);
+}
+
+inline void accel_leaf(uint ref, uint *first, uint *count)
+{
+    unpack_leaf_range(ref, first, count);
+}
+
+#endif

@@ -1,0 +1,48 @@
+/* Node BVH traversal step (SPEC §2): test the node's own box; on a hit go on to both children
+ * without testing them, the first chosen by the node's split axis and the ray direction. */
+#ifndef RTECL_NBVH_H
+#define RTECL_NBVH_H
+#include "trav.h"
+
+inline __global const NbvhNode *nbvh_node(__global const uchar *image, uint ref)
+{
+    return (__global const NbvhNode *)(image + image_header(image)->node_offset) + REF_INDEX(ref);
+}
+
+/* The root node tests its own box, so rays start with their own [tmin, tmax]. */
+inline uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+                       float near[PACKET], float far[PACKET])
+{
+    return MAKE_REF(REF_INNER, image_header(image)->root);
+}
+
+inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+                      float near[PACKET], float far[PACKET], StackEntry *pushed)
+{
+    __global const NbvhNode *n = nbvh_node(image, *ref);
+    const uint count = n->meta >> 2, axis = n->meta & 3u;
+    int votes = 0;
+    for (int i = 0; i < PACKET; ++i) {
+        if (near[i] <= far[i]) {
+            box_clip_g(&p[i], n->lo, n->hi, &near[i], &far[i]);
+            votes += VOTE(p[i].invd[axis] < 0.0f);
+        }
+    }
+    if (!packet_active(near, far)) return STEP_POP;
+    if (count) {
+        *ref = MAKE_LEAF_RANGE(n->index, count);
+        return STEP_DESCEND;
+    }
+    const uint first = n->index + (votes > 0);
+    load_entry(MAKE_REF(REF_INNER, n->index + (votes <= 0)), near, far,
+               &pushed->ref, pushed->near, pushed->far);
+    *ref = MAKE_REF(REF_INNER, first);
+    return STEP_PUSH;
+}
+
+inline void accel_leaf(uint ref, uint *first, uint *count)
+{
+    unpack_leaf_range(ref, first, count);
+}
+
+#endif

@@ -1,0 +1,61 @@
+/* Per-ray precomputation shared by every slab test and by the watertight triangle test. */
+#ifndef RTECL_RAY_H
+#define RTECL_RAY_H
+#include "layouts.h"
+
+/* Far ends of slab intervals grow by 2*gamma(3) (pbrt's bound on the rounding of a slab t),
+ * so a ray that truly crosses a box is never culled by one ulp. */
+#define SLAB_FAR_GROW 1.00000036f
+
+typedef struct {
+    float org[3];
+    float invd[3];
+    /* Watertight test (Woop, Benthin, Wald 2013): dominant axis kz, shear constants. */
+    int kx, ky, kz;
+    float sx, sy, sz;
+} RayPre;
+
+inline RayPre ray_prepare(const Ray r)
+{
+    RayPre p;
+    for (int a = 0; a < 3; ++a) {
+        p.org[a] = r.org[a];
+        /* A zero or denormal component would give 0 * inf = NaN at a slab plane; a huge
+         * finite reciprocal keeps the test exact in sign without NaNs. */
+        p.invd[a] = fabs(r.dir[a]) > 1e-30f ? 1.0f / r.dir[a] : copysign(1e30f, r.dir[a]);
+    }
+    float ax = fabs(r.dir[0]), ay = fabs(r.dir[1]), az = fabs(r.dir[2]);
+    p.kz = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
+    p.kx = (p.kz + 1) % 3;
+    p.ky = (p.kx + 1) % 3;
+    if (r.dir[p.kz] < 0.0f) { int t = p.kx; p.kx = p.ky; p.ky = t; }
+    p.sx = r.dir[p.kx] / r.dir[p.kz];
+    p.sy = r.dir[p.ky] / r.dir[p.kz];
+    p.sz = 1.0f / r.dir[p.kz];
+    return p;
+}
+
+/* Clip [*near, *far] by the slab [lo, hi] along axis a. */
+inline void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, float *far)
+{
+    float t0 = (lo - p->org[a]) * p->invd[a];
+    float t1 = (hi - p->org[a]) * p->invd[a];
+    float tn = fmin(t0, t1), tf = fmax(t0, t1);
+    tf += fabs(tf) * (SLAB_FAR_GROW - 1.0f);
+    *near = fmax(*near, tn);
+    *far = fmin(*far, tf);
+}
+
+/* Clip [*near, *far] by an axis-aligned box. */
+inline void box_clip(const RayPre *p, const float lo[3], const float hi[3], float *near, float *far)
+{
+    for (int a = 0; a < 3; ++a) slab_clip(p, a, lo[a], hi[a], near, far);
+}
+
+inline void box_clip_g(const RayPre *p, __global const float *lo, __global const float *hi,
+                       float *near, float *far)
+{
+    for (int a = 0; a < 3; ++a) slab_clip(p, a, lo[a], hi[a], near, far);
+}
+
+#endif

@@ -1,0 +1,107 @@
+/* Traversal state and the pieces of a traversal step that every structure shares.
+ *
+ * A traversal thread carries PACKET rays (1 in the functional kernels, 4 in the engine), each
+ * with its own [near, far] interval; a ray is inactive where near > far. Each structure's header
+ * (bkd.h, nbvh.h, cbvh.h) provides
+ *   uint accel_root(image, p[], near[], far[])        the root ref, rays clipped to the scene,
+ *   int  accel_step(image, p[], &ref, near[], far[], &pushed)   one inner node: STEP_*,
+ *   void accel_leaf(ref, &first, &count)              the triangle range of a leaf ref,
+ * and these same functions drive the functional kernels and the cycle-level engine. */
+#ifndef RTECL_TRAV_H
+#define RTECL_TRAV_H
+#include "ray.h"
+#include "triangle.h"
+
+#ifndef PACKET
+#define PACKET 1
+#endif
+#ifndef STACK_SIZE
+#define STACK_SIZE 32
+#endif
+
+/* A deferred subtree: 4 B ref plus near/far per ray (36 B for a 4-ray packet, SPEC §1.1). */
+typedef struct { uint ref; float near[PACKET]; float far[PACKET]; } StackEntry;
+
+#define STEP_POP 0      /* no ray goes on below this node: take the next stack entry */
+#define STEP_DESCEND 1  /* go on with the ref and intervals written back */
+#define STEP_PUSH 2     /* as STEP_DESCEND, and *pushed holds the other child for later */
+
+/* Leaf refs of the BVHs pack the range: index = first << 4 | (count - 1), so leaves hold at
+ * most 16 triangles and the first triangle must be below 2^26. */
+#define LEAF_COUNT_BITS 4
+#define MAKE_LEAF_RANGE(first, count) \
+    MAKE_REF(REF_TRIANGLE, ((uint)(first) << LEAF_COUNT_BITS) | ((uint)(count) - 1u))
+
+inline void unpack_leaf_range(uint ref, uint *first, uint *count)
+{
+    *first = REF_INDEX(ref) >> LEAF_COUNT_BITS;
+    *count = (REF_INDEX(ref) & ((1u << LEAF_COUNT_BITS) - 1u)) + 1u;
+}
+
+inline int packet_active(const float near[PACKET], const float far[PACKET])
+{
+    int any = 0;
+    for (int i = 0; i < PACKET; ++i) any |= near[i] <= far[i];
+    return any;
+}
+
+inline void load_entry(uint r, const float n[PACKET], const float f[PACKET],
+                       uint *ref, float near[PACKET], float far[PACKET])
+{
+    *ref = r;
+    for (int i = 0; i < PACKET; ++i) { near[i] = n[i]; far[i] = f[i]; }
+}
+
+/* The common decision of a two-child node: visit neither (pop), the one child some ray enters,
+ * or both: the first as chosen by the caller (second_first), the other pushed. */
+inline int step_children(uint ref0, uint ref1,
+                         const float n0[PACKET], const float f0[PACKET],
+                         const float n1[PACKET], const float f1[PACKET], int second_first,
+                         uint *ref, float near[PACKET], float far[PACKET], StackEntry *pushed)
+{
+    int h0 = packet_active(n0, f0), h1 = packet_active(n1, f1);
+    if (h0 && h1) {
+        if (second_first) {
+            load_entry(ref1, n1, f1, ref, near, far);
+            load_entry(ref0, n0, f0, &pushed->ref, pushed->near, pushed->far);
+        } else {
+            load_entry(ref0, n0, f0, ref, near, far);
+            load_entry(ref1, n1, f1, &pushed->ref, pushed->near, pushed->far);
+        }
+        return STEP_PUSH;
+    }
+    if (h0) { load_entry(ref0, n0, f0, ref, near, far); return STEP_DESCEND; }
+    if (h1) { load_entry(ref1, n1, f1, ref, near, far); return STEP_DESCEND; }
+    return STEP_POP;
+}
+
+/* Pop entries until one still has an active ray after clipping to the hits found so far.
+ * Returns 0 when the stack is empty: the thread's rays are finished. */
+inline int stack_pop(StackEntry *stack, int *sp, const float best_t[PACKET],
+                     uint *ref, float near[PACKET], float far[PACKET])
+{
+    while (*sp > 0) {
+        StackEntry e = stack[--*sp];
+        for (int i = 0; i < PACKET; ++i) e.far[i] = fmin(e.far[i], best_t[i]);
+        if (packet_active(e.near, e.far)) {
+            load_entry(e.ref, e.near, e.far, ref, near, far);
+            return 1;
+        }
+    }
+    return 0;
+}
+
+inline __global const ImageHeader *image_header(__global const uchar *image)
+{
+    return (__global const ImageHeader *)image;
+}
+
+inline __global const Triangle *image_triangles(__global const uchar *image)
+{
+    return (__global const Triangle *)(image + image_header(image)->tri_offset);
+}
+
+/* Majority vote of the packet on which child comes first (one ray: that ray's order). */
+#define VOTE(cond) ((cond) ? 1 : -1)
+
+#endif

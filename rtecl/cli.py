@@ -1,0 +1,224 @@
+"""The ``rtecl`` command line.
+
+Every command takes ``--device``; errors in the input are one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from rtecl.errors import InputError, RteclError
+
+ACCEL_NAMES = ("bkd", "nbvh", "cbvh")
+
+
+def device_option(f):
+    """``--device``: an index from ``rtecl devices`` or a name substring (default: see rtecl.device)."""
+    return click.option(
+        "--device", "device", default=None, envvar="RTECL_DEVICE",
+        help="OpenCL device: index from `rtecl devices` or a name substring "
+             "(default: PYOPENCL_CTX, else the first GPU, else the PoCL CPU device).",
+    )(f)
+
+
+def build_options(f):
+    """Options of the structure builders and their on-disk cache."""
+    f = click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
+                     help="Folder of cached builds (default: $RTECL_CACHE or the user cache folder).")(f)
+    f = click.option("--leaf-size", type=int, default=None,
+                     help="Maximum triangles per BVH leaf (default: BuildParams.max_leaf_size).")(f)
+    f = click.option("--bins", type=int, default=None, help="SAH bins per axis (default: BuildParams.bins).")(f)
+    return f
+
+
+def _params(bins, leaf_size):
+    from rtecl.accel.params import BuildParams
+
+    kw = {}
+    if bins is not None:
+        kw["bins"] = bins
+    if leaf_size is not None:
+        kw["max_leaf_size"] = leaf_size
+    return BuildParams(**kw)
+
+
+def _build(scene, accel, bins, leaf_size, cache_dir, progress=True):
+    from rtecl.accel import build
+
+    return build(scene, accel, _params(bins, leaf_size), cache_dir=cache_dir, progress=progress)
+
+
+@click.group()
+@click.version_option(package_name="rtecl")
+def cli():
+    """rtecl: simulate a hardware ray traversal engine on your scene (OpenCL, PoCL or GPU)."""
+
+
+@cli.command()
+def devices():
+    """List OpenCL platforms and devices with compute units and memory."""
+    from rtecl.device import all_devices, choose_device, describe
+
+    default = choose_device(None)
+    for i, d in enumerate(all_devices()):
+        mark = " (default)" if d.int_ptr == default.int_ptr else ""
+        click.echo(f"{i}: {describe(d)}{mark}")
+
+
+@cli.group()
+def scene():
+    """Inspect scenes."""
+
+
+@scene.command("info")
+@click.argument("name", required=False)
+@click.option("--accel", "accels", multiple=True, type=click.Choice(ACCEL_NAMES + ("all",)),
+              default=("all",), show_default=True, help="Structures to build and describe.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
+              help="Also write the report as JSON.")
+@build_options
+@device_option
+def scene_info(name, accels, json_path, bins, leaf_size, cache_dir, device):
+    """Triangles, dropped triangles, bounds and, per structure, nodes, leaves, depth, bytes,
+    SAH cost and build seconds. NAME: a built-in, a name in $RTECL_SCENES, or a file."""
+    from rtecl.catalog import load_scene
+    from rtecl.device import runtime
+
+    sc = load_scene(name)
+    lo, hi = sc.bounds
+    report = {
+        "scene": sc.name, "source": sc.source, "input_triangles": sc.input_triangles,
+        "triangles": sc.triangle_count, "dropped_degenerate": sc.dropped_degenerate,
+        "instances": len(sc.instances), "bounds": [lo.tolist(), hi.tolist()], "accels": {},
+    }
+    click.echo(f"scene      {sc.name}  ({sc.source})")
+    click.echo(f"triangles  {sc.triangle_count:,} of {sc.input_triangles:,} "
+               f"({sc.dropped_degenerate:,} degenerate dropped), {len(sc.instances)} instances")
+    click.echo(f"bounds     {np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()}")
+    names = ACCEL_NAMES if "all" in accels else accels
+    rt = runtime(device)
+    click.echo(f"{'accel':6} {'nodes':>10} {'leaves':>10} {'depth':>6} {'MiB':>8} {'SAH':>9} {'build s':>8}  fits {rt.name}")
+    for a in names:
+        img = _build(sc, a, bins, leaf_size, cache_dir)
+        s = img.stats
+        fits = img.nbytes <= rt.device.max_mem_alloc_size
+        report["accels"][a] = {**s.as_dict(), "params": img.params, "fits_device": fits}
+        click.echo(f"{a:6} {s.nodes:>10,} {s.leaves:>10,} {s.max_depth:>6} "
+                   f"{s.bytes / 2**20:>8.2f} {s.sah_cost:>9.2f} {s.build_s:>8.2f}  {'yes' if fits else 'NO'}")
+    if json_path:
+        Path(json_path).write_text(json.dumps(report, indent=2))
+
+
+def _load_rays(path):
+    try:
+        rays = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise InputError(f"{path}: cannot read rays as a .npy array: {e}") from None
+    if not isinstance(rays, np.ndarray):
+        raise InputError(f"{path}: expected a single .npy array, got an archive")
+    from rtecl.trace import validate_rays
+
+    return validate_rays(rays, source=str(path))
+
+
+@cli.command()
+@click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default).")
+@click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True)
+@click.option("--rays", "rays_path", required=True, type=click.Path(dir_okay=False),
+              help="float32 .npy of shape (N, 8): ox oy oz tmin dx dy dz tmax.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="Output .npz with t, prim, u, v (and nodes, tris counters).")
+@click.option("--any-hit", is_flag=True, help="Occlusion within [tmin, tmax] instead of closest hit.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
+              help="Timing report: rays, build_s, trace_s, mrays_per_s, device.")
+@build_options
+@device_option
+def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf_size, cache_dir, device):
+    """Trace a ray file with the functional kernels (the stable external interface)."""
+    from rtecl.catalog import load_scene
+    from rtecl.device import runtime
+    from rtecl.trace import Tracer
+
+    rays = _load_rays(rays_path)
+    sc = load_scene(scene_name)
+    img = _build(sc, accel, bins, leaf_size, cache_dir)
+    rt = runtime(device)
+    tracer = Tracer(img, rt)
+    tracer.trace(rays[: min(len(rays), 4096)], any_hit=any_hit)  # warm-up: compile, first touch
+    res = tracer.trace(rays, any_hit=any_hit)
+    np.savez(out_path, t=res.t, prim=res.prim, u=res.u, v=res.v, nodes=res.nodes, tris=res.tris)
+    report = {
+        "scene": sc.name, "accel": accel, "any_hit": any_hit, "rays": int(len(rays)),
+        "hits": int(res.hit.sum()), "build_s": img.stats.build_s, "trace_s": res.kernel_s,
+        "mrays_per_s": len(rays) / res.kernel_s / 1e6 if res.kernel_s > 0 else None,
+        "device": rt.name,
+    }
+    if json_path:
+        Path(json_path).write_text(json.dumps(report, indent=2))
+    click.echo(f"{report['rays']:,} rays, {report['hits']:,} hits, {res.kernel_s * 1e3:.1f} ms kernel "
+               f"({report['mrays_per_s'] or 0:.2f} Mrays/s) on {rt.name}")
+
+
+@cli.command()
+@click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default).")
+@click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True)
+@click.option("--spp", type=click.IntRange(1), default=16, show_default=True, help="AO rays per pixel.")
+@click.option("--width", type=click.IntRange(1), default=None, help="Default: the camera preset's.")
+@click.option("--height", type=click.IntRange(1), default=None, help="Default: the camera preset's.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--ao-length", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True,
+              help="Maximum AO ray length as a fraction of the scene's bounding-box diagonal.")
+@click.option("--out", "out_path", default="ao.png", show_default=True, type=click.Path(dir_okay=False),
+              help="Image file: .png (8-bit sRGB) or .exr (float).")
+@build_options
+@device_option
+def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bins, leaf_size, cache_dir, device):
+    """Render an ambient-occlusion image (1 primary ray + SPP AO rays per pixel)."""
+    import dataclasses
+
+    from rtecl.camera import camera_for
+    from rtecl.catalog import load_scene
+    from rtecl.device import runtime
+    from rtecl.host.ao import AOParams
+    from rtecl.imagefile import write_image
+    from rtecl.render import render_ao
+    from rtecl.trace import Tracer
+
+    sc = load_scene(scene_name)
+    cam = camera_for(sc)
+    cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
+    img = _build(sc, accel, bins, leaf_size, cache_dir)
+    rt = runtime(device)
+    res = render_ao(sc, Tracer(img, rt), cam, AOParams(spp=spp, length=ao_length, seed=seed), progress=True)
+    write_image(out_path, res.image)
+    rays = res.primary_rays + res.ao_rays
+    click.echo(f"{out_path}: {cam.width}x{cam.height}, {sc.name} ({sc.triangle_count:,} triangles, {accel}), "
+               f"{rays:,} rays in {res.trace_s:.2f} s kernel / {res.wall_s:.2f} s wall "
+               f"({rays / max(res.trace_s, 1e-9) / 1e6:.2f} Mrays/s) on {rt.name}")
+
+
+def main(argv=None):
+    """Entry point: run the CLI, turning rtecl errors into one line and exit status 2."""
+    try:
+        cli.main(args=argv, prog_name="rtecl", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("rtecl: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as e:
+        e.show()
+        sys.exit(e.exit_code)
+    except RteclError as e:
+        click.echo(f"rtecl: error: {e}", err=True)
+        sys.exit(e.exit_code)
+    except OSError as e:
+        click.echo(f"rtecl: error: {e.filename or ''}: {e.strerror or e}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

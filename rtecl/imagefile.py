@@ -1,0 +1,44 @@
+"""Writing images with OpenImageIO."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from rtecl.errors import InputError
+
+
+def write_image(path: str | Path, image: np.ndarray) -> None:
+    """Write a (H, W) float image in [0, 1]: 8-bit sRGB-encoded for PNG/JPEG, float for EXR/HDR/TIFF."""
+    path = str(path)
+    ext = Path(path).suffix.lower()
+    if ext in (".exr", ".hdr", ".tif", ".tiff", ".pfm"):
+        pixels, fmt = np.ascontiguousarray(image, np.float32), "float"
+    elif ext in (".png", ".jpg", ".jpeg", ".bmp", ".ppm"):
+        enc = np.where(image <= 0.0031308, 12.92 * image, 1.055 * np.power(np.clip(image, 0, 1), 1 / 2.4) - 0.055)
+        pixels, fmt = np.ascontiguousarray(np.round(np.clip(enc, 0, 1) * 255), np.uint8), "uint8"
+    else:
+        raise InputError(f"{path}: unsupported image type {ext!r}; expected .png, .jpg, .exr, .hdr or .tif")
+    h, w = image.shape
+    out = oiio.ImageOutput.create(path)
+    if out is None:
+        raise InputError(f"{path}: cannot create image writer: {oiio.geterror()}")
+    try:
+        if not out.open(path, oiio.ImageSpec(w, h, 1, fmt)) or not out.write_image(pixels):
+            raise InputError(f"{path}: cannot write image: {out.geterror()}")
+    finally:
+        out.close()
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image back as float32 (H, W) (first channel); for tests and tools."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: cannot read image: {oiio.geterror()}")
+    try:
+        data = inp.read_image("float")
+    finally:
+        inp.close()
+    return np.asarray(data)[..., 0]

@@ -1,0 +1,114 @@
+"""Host side of the functional traversal kernels (``kernels/trace.cl``): one work-item per ray."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pyopencl as cl
+
+from rtecl import layouts as L
+from rtecl.accel.image import AccelImage
+from rtecl.device import Runtime
+from rtecl.errors import InputError, RteclError
+
+#: Rays per launch: bounds device memory for huge ray sets (32 B in, 24 B out per ray).
+CHUNK = 1 << 20
+
+
+class StackOverflowError(RteclError):
+    """A ray needed more traversal stack entries than the kernel was built with."""
+
+
+def validate_rays(rays, source: str = "rays") -> np.ndarray:
+    """Check an (N, 8) float32 ray array (ox oy oz tmin dx dy dz tmax); return it contiguous.
+
+    ``tmax`` may be +inf; everything else must be finite, directions non-zero, tmin <= tmax.
+    """
+    rays = np.asarray(rays)
+    if rays.ndim != 2 or rays.shape[1] != 8:
+        raise InputError(f"{source}: expected shape (N, 8) (ox oy oz tmin dx dy dz tmax), got {rays.shape}")
+    if rays.dtype != np.float32:
+        raise InputError(f"{source}: expected dtype float32, got {rays.dtype}")
+    bad = ~np.isfinite(rays[:, :7]).all(axis=1) | np.isnan(rays[:, 7]) | (rays[:, 7] == -np.inf)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{source}: ray {i} has a NaN or infinite field {rays[i].tolist()} "
+                         f"(only tmax may be +inf); {int(bad.sum())} such rays")
+    zero = ~(rays[:, 4:7] != 0).any(axis=1)
+    if zero.any():
+        i = int(np.flatnonzero(zero)[0])
+        raise InputError(f"{source}: ray {i} has a zero direction; {int(zero.sum())} such rays")
+    inverted = (rays[:, 3] > rays[:, 7]) | (rays[:, 3] < 0)
+    if inverted.any():
+        i = int(np.flatnonzero(inverted)[0])
+        raise InputError(f"{source}: ray {i} has tmin={rays[i, 3]} tmax={rays[i, 7]}; "
+                         f"expected 0 <= tmin <= tmax; {int(inverted.sum())} such rays")
+    return np.ascontiguousarray(rays)
+
+
+@dataclasses.dataclass(frozen=True)
+class TraceResult:
+    """Per-ray results: ``t`` (inf on a miss), ``prim`` (file index, -1), ``u``, ``v``, counters."""
+
+    t: np.ndarray
+    prim: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    nodes: np.ndarray
+    tris: np.ndarray
+    kernel_s: float
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.prim >= 0
+
+
+class Tracer:
+    """A structure resident on one device, traced by the functional kernel."""
+
+    def __init__(self, image: AccelImage, rt: Runtime, stack_size: int | None = None):
+        self.image = image
+        self.rt = rt
+        depth = int(image.header["max_depth"])
+        # Functional kernels are references, not the hardware: by default their stack holds the
+        # deepest path, so they never overflow; the engine has the spec's 32 entries.
+        self.stack_size = stack_size or max(32, -(-(depth + 1) // 8) * 8)
+        self.buffer = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
+        defines = (("ACCEL", str(int(image.layout))), ("STACK_SIZE", str(self.stack_size)))
+        self.kernel = rt.kernel("trace.cl", "trace", defines)
+
+    def trace(self, rays: np.ndarray, any_hit: bool = False) -> TraceResult:
+        """Trace validated rays; raise StackOverflowError naming the first ray that overflowed."""
+        rays = validate_rays(rays)
+        n = len(rays)
+        hits = np.empty(n, L.HIT)
+        counts = np.empty(n, L.TRAVERSAL_COUNTS)
+        status = np.empty(n, np.uint32)
+        ctx, q = self.rt.context, self.rt.queue
+        seconds = 0.0
+        step = min(CHUNK, max(n, 1))
+        mf = cl.mem_flags
+        d_rays = cl.Buffer(ctx, mf.READ_ONLY, step * L.RAY.itemsize)
+        d_hits = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.HIT.itemsize)
+        d_counts = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.TRAVERSAL_COUNTS.itemsize)
+        d_status = cl.Buffer(ctx, mf.WRITE_ONLY, step * 4)
+        for s in range(0, n, step):
+            m = min(step, n - s)
+            cl.enqueue_copy(q, d_rays, rays[s : s + m])
+            self.kernel.set_args(self.buffer, d_rays, d_hits, d_counts, d_status,
+                                 np.uint32(m), np.int32(any_hit))
+            ev = cl.enqueue_nd_range_kernel(q, self.kernel, (m,), None)
+            cl.enqueue_copy(q, hits[s : s + m], d_hits)
+            cl.enqueue_copy(q, counts[s : s + m], d_counts)
+            cl.enqueue_copy(q, status[s : s + m], d_status, wait_for=[ev])
+            q.finish()
+            seconds += (ev.profile.end - ev.profile.start) * 1e-9
+        if status.any():
+            i = int(np.flatnonzero(status)[0])
+            raise StackOverflowError(
+                f"ray {i}: traversal stack overflow ({self.stack_size} entries; the "
+                f"{self.image.layout.name} tree is {int(self.image.header['max_depth'])} levels deep)"
+            )
+        return TraceResult(hits["t"], hits["prim"], hits["u"], hits["v"],
+                           counts["nodes"], counts["tris"], seconds)

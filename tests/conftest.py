@@ -1,0 +1,29 @@
+"""Shared fixtures: the OpenCL runtime under test and the benchmark scene folder."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_SCENES = REPO.parent / "shared" / "scenes"
+
+
+@pytest.fixture(scope="session")
+def rt():
+    """The runtime of the device the suite runs on (PYOPENCL_CTX / RTECL_DEVICE / default)."""
+    from rtecl.device import runtime
+
+    return runtime(os.environ.get("RTECL_DEVICE"))
+
+
+def scene_folder() -> Path:
+    """First folder of RTECL_SCENES, else ../shared/scenes next to the repository."""
+    env = os.environ.get("RTECL_SCENES")
+    return Path(env.split(os.pathsep)[0]) if env else SHARED_SCENES
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path_factory, monkeypatch):
+    """Builds and parsed scenes go to one cache per test session, never the user's folder."""
+    monkeypatch.setenv("RTECL_CACHE", str(tmp_path_factory.getbasetemp() / "rtecl-cache"))
