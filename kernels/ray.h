@@ -3,6 +3,9 @@
 #define RTECL_RAY_H
 #include "layouts.h"
 
+/* No fused multiply-adds: results must be bit-identical to the numpy reference and across runs. */
+#pragma OPENCL FP_CONTRACT OFF
+
 /* Far ends of slab intervals grow by 2*gamma(3) (pbrt's bound on the rounding of a slab t),
  * so a ray that truly crosses a box is never culled by one ulp. */
 #define SLAB_FAR_GROW 1.00000036f

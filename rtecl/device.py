@@ -86,7 +86,8 @@ class Runtime:
         (``POCL_CACHE_DIR``), so repeated runs do not pay the compile again.
         """
         text = (KERNEL_DIR / source).read_text()
-        opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2"]
+        # Correctly rounded division keeps the kernels bit-exact against the numpy references.
+        opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt"]
         opts += [f"-D{k}={v}" for k, v in defines]
         # Headers are not part of PyOpenCL's cache key: fold their text into the source so that
         # an edited header never reuses a stale binary.

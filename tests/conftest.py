@@ -27,3 +27,7 @@ def scene_folder() -> Path:
 def _isolated_cache(tmp_path_factory, monkeypatch):
     """Builds and parsed scenes go to one cache per test session, never the user's folder."""
     monkeypatch.setenv("RTECL_CACHE", str(tmp_path_factory.getbasetemp() / "rtecl-cache"))
+
+
+# The README's plain `pytest` must find the benchmark meshes where CI puts them.
+os.environ.setdefault("RTECL_SCENES", str(SHARED_SCENES))

@@ -1,0 +1,131 @@
+"""The command line: every command runs, bad input gives one line and exit status 2."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rtecl.cli import main
+from rtecl.imagefile import read_image
+
+
+def run(capsys, *args):
+    try:
+        main(list(args))
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line_error(code, err):
+    assert code == 2
+    lines = [l for l in err.splitlines() if l.strip() and not l.startswith("AO")]
+    assert len(lines) == 1 and lines[0].startswith("rtecl: error:"), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_devices(capsys):
+    code, out, _ = run(capsys, "devices")
+    assert code == 0 and "0:" in out and "compute units" in out and "(default)" in out
+
+
+def test_unknown_device(capsys):
+    code, _, err = run(capsys, "devices")
+    code, _, err = run(capsys, "render", "--scene", "tiny", "--device", "no-such-gpu", "--out", "x.png")
+    assert "no-such-gpu" in one_line_error(code, err)
+    code, _, err = run(capsys, "render", "--scene", "tiny", "--device", "99", "--out", "x.png")
+    assert "99" in one_line_error(code, err)
+
+
+def test_scene_info(capsys, tmp_path):
+    code, out, _ = run(capsys, "scene", "info", "tiny", "--json", str(tmp_path / "i.json"))
+    assert code == 0
+    for accel in ("bkd", "nbvh", "cbvh"):
+        assert accel in out
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert info["triangles"] > 0 and info["accels"]["bkd"]["leaves"] == info["triangles"]
+
+
+def test_unknown_scene(capsys):
+    code, _, err = run(capsys, "scene", "info", "no_such_scene_xyz")
+    line = one_line_error(code, err)
+    assert "no_such_scene_xyz" in line and "room" in line
+
+
+def test_trace_roundtrip(capsys, tmp_path):
+    rng = np.random.default_rng(0)
+    rays = np.zeros((1000, 8), np.float32)
+    rays[:, 0:3] = rng.uniform(-0.5, 0.5, (1000, 3))
+    d = rng.normal(size=(1000, 3))
+    rays[:, 4:7] = d / np.linalg.norm(d, axis=1, keepdims=True)
+    rays[:, 7] = np.inf
+    np.save(tmp_path / "rays.npy", rays)
+    out = tmp_path / "hits.npz"
+    js = tmp_path / "t.json"
+    code, _, err = run(capsys, "trace", "--scene", "cube", "--accel", "cbvh", "--rays", str(tmp_path / "rays.npy"),
+                       "--out", str(out), "--json", str(js))
+    assert code == 0, err
+    with np.load(out) as z:
+        assert z["t"].dtype == np.float32 and z["prim"].dtype == np.int32
+        assert (z["prim"] >= 0).all()  # every ray starts inside the closed cube
+        assert np.isfinite(z["t"]).all()
+    report = json.loads(js.read_text())
+    assert report["rays"] == 1000 and report["trace_s"] > 0 and report["mrays_per_s"] > 0
+    assert {"build_s", "device"} <= report.keys()
+
+
+@pytest.mark.parametrize("content, message", [
+    (lambda r: r[:, :6], "shape"),
+    (lambda r: r.astype(np.float64), "float32"),
+    (lambda r: np.where(np.arange(8) == 4, np.nan, r).astype(np.float32), "NaN"),
+])
+def test_trace_bad_rays(capsys, tmp_path, content, message):
+    rays = np.tile(np.array([[0, 0, 0, 0, 1, 0, 0, np.inf]], np.float32), (4, 1))
+    np.save(tmp_path / "rays.npy", content(rays))
+    code, _, err = run(capsys, "trace", "--scene", "cube", "--rays", str(tmp_path / "rays.npy"),
+                       "--out", str(tmp_path / "h.npz"))
+    line = one_line_error(code, err)
+    assert "rays.npy" in line and message in line
+
+
+def test_trace_unreadable_rays(capsys, tmp_path):
+    (tmp_path / "rays.npy").write_text("not an array")
+    code, _, err = run(capsys, "trace", "--scene", "cube", "--rays", str(tmp_path / "rays.npy"),
+                       "--out", str(tmp_path / "h.npz"))
+    assert "rays.npy" in one_line_error(code, err)
+
+
+def test_render_png_and_exr_deterministic(capsys, tmp_path):
+    paths = []
+    for name in ("a.exr", "b.exr"):
+        code, _, err = run(capsys, "render", "--scene", "tiny", "--spp", "4", "--width", "32", "--height", "24",
+                           "--seed", "5", "--out", str(tmp_path / name))
+        assert code == 0, err
+        paths.append(tmp_path / name)
+    a, b = (read_image(p) for p in paths)
+    assert a.shape == (24, 32)
+    np.testing.assert_array_equal(a, b)
+    assert 0 < a.max() <= 1 and a.min() >= 0
+    code, _, _ = run(capsys, "render", "--scene", "tiny", "--spp", "4", "--width", "32", "--height", "24",
+                     "--seed", "6", "--out", str(tmp_path / "c.exr"))
+    assert not np.array_equal(read_image(tmp_path / "c.exr"), a)
+    code, _, err = run(capsys, "render", "--scene", "tiny", "--spp", "2", "--width", "16", "--height", "16",
+                       "--out", str(tmp_path / "d.png"))
+    assert code == 0 and read_image(tmp_path / "d.png").shape == (16, 16)
+
+
+def test_render_bad_output(capsys, tmp_path):
+    code, _, err = run(capsys, "render", "--scene", "tiny", "--spp", "1", "--width", "8", "--height", "8",
+                       "--out", str(tmp_path / "x.gif2"))
+    assert "x.gif2" in one_line_error(code, err)
+
+
+@pytest.mark.parametrize("text", ["v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n", "", "v 0 0 0\nv 1 0 0\nf 1 2 9\n"])
+def test_bad_mesh_file(capsys, tmp_path, text):
+    path = tmp_path / "bad.obj"
+    path.write_text(text)
+    code, _, err = run(capsys, "scene", "info", str(path))
+    assert "bad.obj" in one_line_error(code, err)
