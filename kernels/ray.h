@@ -49,6 +49,14 @@ inline void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, f
     *far = fmin(*far, tf);
 }
 
+/* The far end of an interval once a hit at t is known. Grown like a slab's far end: a node's
+ * computed near end may round past the t of a triangle inside it, and a triangle at the same
+ * t must still be tested so that the tie goes to the smaller index whatever the visit order. */
+inline float far_to_hit(float far, float t)
+{
+    return fmin(far, t + fabs(t) * (SLAB_FAR_GROW - 1.0f));
+}
+
 /* Clip [*near, *far] by an axis-aligned box. */
 inline void box_clip(const RayPre *p, const float lo[3], const float hi[3], float *near, float *far)
 {

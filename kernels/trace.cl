@@ -1,5 +1,7 @@
-/* Functional traversal: one work-item per ray, closest hit or any hit, on the structure chosen
- * at build time with -DACCEL=1 (B-KD), 2 (node BVH) or 3 (child BVH). */
+/* Functional traversal: one work-item per packet of PACKET consecutive rays (default 1), closest
+ * hit or any hit, on the structure chosen at build time with -DACCEL=1 (B-KD), 2 (node BVH) or
+ * 3 (child BVH). A packet shares one walk of the tree, as a thread of the engine does; each ray
+ * keeps its own interval and hit, so results do not depend on the packet size. */
 #include "trav.h"
 #if ACCEL == 1
 #include "bkd.h"
@@ -11,21 +13,31 @@
 #error "ACCEL must be 1, 2 or 3"
 #endif
 
-/* status[i]: 0 done, 1 the traversal stack overflowed (the ray's result is not valid). */
+/* status[packet]: 0 done, 1 the traversal stack overflowed (the packet's results are not valid). */
 __kernel void trace(__global const uchar *image, __global const Ray *rays,
                     __global Hit *hits, __global TraversalCounts *counts,
                     __global uint *status, const uint n, const int any_hit)
 {
-    const uint gid = get_global_id(0);
-    if (gid >= n) return;
-    const Ray r = rays[gid];
-    RayPre p[1];
-    p[0] = ray_prepare(r);
+    const uint base = get_global_id(0) * PACKET;
+    if (base >= n) return;
     __global const Triangle *tris = image_triangles(image);
-    Hit best = {INFINITY, -1, 0.0f, 0.0f};
-    float best_t[1] = {INFINITY};
-    float near[1] = {r.tmin}, far[1] = {r.tmax};
-    TraversalCounts c = {0u, 0u};
+    RayPre p[PACKET];
+    Hit best[PACKET];
+    TraversalCounts c[PACKET];
+    float best_t[PACKET], near[PACKET], far[PACKET], tmin[PACKET], tmax[PACKET];
+    for (int i = 0; i < PACKET; ++i) {
+        const int real = base + i < n;
+        const Ray r = rays[real ? base + i : base];
+        p[i] = ray_prepare(r);
+        best[i] = (Hit){INFINITY, -1, 0.0f, 0.0f};
+        c[i] = (TraversalCounts){0u, 0u};
+        best_t[i] = INFINITY;
+        tmin[i] = r.tmin;
+        tmax[i] = r.tmax;
+        /* Lanes past the end of the rays ride along inactive (near > far). */
+        near[i] = real ? r.tmin : 1.0f;
+        far[i] = real ? r.tmax : 0.0f;
+    }
     StackEntry stack[STACK_SIZE];
     int sp = 0;
     uint st = 0u;
@@ -35,7 +47,7 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
         int action = STEP_POP;
         if (REF_KIND(ref) == REF_INNER) {
             StackEntry pushed;
-            c.nodes++;
+            for (int i = 0; i < PACKET; ++i) c[i].nodes += near[i] <= far[i];
             action = accel_step(image, p, &ref, near, far, &pushed);
             if (action == STEP_PUSH) {
                 if (sp == STACK_SIZE) { st = 1u; break; }
@@ -46,20 +58,34 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
             accel_leaf(ref, &first, &count);
             for (uint k = 0; k < count; ++k) {
                 __global const Triangle *tri = tris + first + k;
-                float t, u, v;
-                c.tris++;
-                if (triangle_intersect(&p[0], tri, r.tmin, fmin(r.tmax, best.t), &t, &u, &v) &&
-                    hit_better(t, tri->prim, best.t, best.prim)) {
-                    best.t = t; best.prim = tri->prim; best.u = u; best.v = v;
-                    best_t[0] = t;
-                    far[0] = fmin(far[0], t);
+                for (int i = 0; i < PACKET; ++i) {
+                    if (!(near[i] <= far[i])) continue;
+                    float t, u, v;
+                    c[i].tris++;
+                    if (triangle_intersect(&p[i], tri, tmin[i], fmin(tmax[i], best_t[i]), &t, &u, &v) &&
+                        hit_better(t, tri->prim, best_t[i], best[i].prim)) {
+                        best[i] = (Hit){t, tri->prim, u, v};
+                        best_t[i] = t;
+                        far[i] = far_to_hit(far[i], t);
+                    }
                 }
             }
-            if (any_hit && best.prim >= 0) break;
+            if (any_hit) {
+                /* An occlusion ray is done at its first hit: it leaves the packet for good. */
+                int all_done = 1;
+                for (int i = 0; i < PACKET; ++i) {
+                    if (best[i].prim >= 0) best_t[i] = far[i] = -INFINITY;
+                    all_done &= best[i].prim >= 0 || base + i >= n;
+                }
+                if (all_done) break;
+            }
         }
         if (action == STEP_POP) live = stack_pop(stack, &sp, best_t, &ref, near, far);
     }
-    hits[gid] = best;
-    counts[gid] = c;
-    status[gid] = st;
+    for (int i = 0; i < PACKET; ++i) {
+        if (base + i >= n) break;
+        hits[base + i] = best[i];
+        counts[base + i] = c[i];
+    }
+    status[get_global_id(0)] = st;
 }

@@ -82,7 +82,7 @@ inline int stack_pop(StackEntry *stack, int *sp, const float best_t[PACKET],
 {
     while (*sp > 0) {
         StackEntry e = stack[--*sp];
-        for (int i = 0; i < PACKET; ++i) e.far[i] = fmin(e.far[i], best_t[i]);
+        for (int i = 0; i < PACKET; ++i) e.far[i] = far_to_hit(e.far[i], best_t[i]);
         if (packet_active(e.near, e.far)) {
             load_entry(e.ref, e.near, e.far, ref, near, far);
             return 1;

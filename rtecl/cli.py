@@ -89,6 +89,7 @@ def scene_info(name, accels, json_path, bins, leaf_size, cache_dir, device):
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
 
+    rt = runtime(device)
     sc = load_scene(name)
     lo, hi = sc.bounds
     report = {
@@ -101,7 +102,6 @@ def scene_info(name, accels, json_path, bins, leaf_size, cache_dir, device):
                f"({sc.dropped_degenerate:,} degenerate dropped), {len(sc.instances)} instances")
     click.echo(f"bounds     {np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()}")
     names = ACCEL_NAMES if "all" in accels else accels
-    rt = runtime(device)
     click.echo(f"{'accel':6} {'nodes':>10} {'leaves':>10} {'depth':>6} {'MiB':>8} {'SAH':>9} {'build s':>8}  fits {rt.name}")
     for a in names:
         img = _build(sc, a, bins, leaf_size, cache_dir)
@@ -144,10 +144,10 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
     from rtecl.device import runtime
     from rtecl.trace import Tracer
 
+    rt = runtime(device)
     rays = _load_rays(rays_path)
     sc = load_scene(scene_name)
     img = _build(sc, accel, bins, leaf_size, cache_dir)
-    rt = runtime(device)
     tracer = Tracer(img, rt)
     tracer.trace(rays[: min(len(rays), 4096)], any_hit=any_hit)  # warm-up: compile, first touch
     res = tracer.trace(rays, any_hit=any_hit)
@@ -185,15 +185,16 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
     from rtecl.host.ao import AOParams
-    from rtecl.imagefile import write_image
+    from rtecl.imagefile import check_image_path, write_image
     from rtecl.render import render_ao
     from rtecl.trace import Tracer
 
+    check_image_path(out_path)
+    rt = runtime(device)
     sc = load_scene(scene_name)
     cam = camera_for(sc)
     cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
     img = _build(sc, accel, bins, leaf_size, cache_dir)
-    rt = runtime(device)
     res = render_ao(sc, Tracer(img, rt), cam, AOParams(spp=spp, length=ao_length, seed=seed), progress=True)
     write_image(out_path, res.image)
     rays = res.primary_rays + res.ao_rays

@@ -10,23 +10,38 @@ import OpenImageIO as oiio
 from rtecl.errors import InputError
 
 
+FLOAT_TYPES = (".exr", ".hdr", ".tif", ".tiff", ".pfm")
+SRGB_TYPES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm")
+
+
+def check_image_path(path: str | Path) -> str:
+    """The lower-case suffix of ``path`` if rtecl can write that image type, else an InputError.
+
+    Commands call it before any work, so a typo in ``--out`` costs nothing.
+    """
+    ext = Path(path).suffix.lower()
+    if ext not in FLOAT_TYPES + SRGB_TYPES:
+        raise InputError(f"{path}: unsupported image type {ext!r}; expected one of "
+                         f"{', '.join(SRGB_TYPES + FLOAT_TYPES)}")
+    return ext
+
+
 def write_image(path: str | Path, image: np.ndarray) -> None:
     """Write a (H, W) float image in [0, 1]: 8-bit sRGB-encoded for PNG/JPEG, float for EXR/HDR/TIFF."""
+    ext = check_image_path(path)
     path = str(path)
-    ext = Path(path).suffix.lower()
-    if ext in (".exr", ".hdr", ".tif", ".tiff", ".pfm"):
+    if ext in FLOAT_TYPES:
         pixels, fmt = np.ascontiguousarray(image, np.float32), "float"
-    elif ext in (".png", ".jpg", ".jpeg", ".bmp", ".ppm"):
+    else:
         enc = np.where(image <= 0.0031308, 12.92 * image, 1.055 * np.power(np.clip(image, 0, 1), 1 / 2.4) - 0.055)
         pixels, fmt = np.ascontiguousarray(np.round(np.clip(enc, 0, 1) * 255), np.uint8), "uint8"
-    else:
-        raise InputError(f"{path}: unsupported image type {ext!r}; expected .png, .jpg, .exr, .hdr or .tif")
     h, w = image.shape
     out = oiio.ImageOutput.create(path)
     if out is None:
         raise InputError(f"{path}: cannot create image writer: {oiio.geterror()}")
     try:
-        if not out.open(path, oiio.ImageSpec(w, h, 1, fmt)) or not out.write_image(pixels):
+        # (H, W, 1): OpenImageIO 3 misreads a 2-D array's strides and writes garbage.
+        if not out.open(path, oiio.ImageSpec(w, h, 1, fmt)) or not out.write_image(pixels.reshape(h, w, 1)):
             raise InputError(f"{path}: cannot write image: {out.geterror()}")
     finally:
         out.close()

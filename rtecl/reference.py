@@ -83,6 +83,7 @@ def brute_force(scene: Scene, rays: np.ndarray, any_hit: bool = False, chunk: in
         hit = cand[rows[:, 0], j]
         best_t[sl] = np.where(hit, key_t, np.inf)
         best_p[sl] = np.where(hit, prim_ids[j], -1)
-        best_u[sl] = np.where(hit, (V * rcp)[rows[:, 0], j], 0)
-        best_v[sl] = np.where(hit, (W * rcp)[rows[:, 0], j], 0)
+        with np.errstate(invalid="ignore"):  # rcp is inf where det = 0; those are masked
+            best_u[sl] = np.where(hit, (V * rcp)[rows[:, 0], j], 0)
+            best_v[sl] = np.where(hit, (W * rcp)[rows[:, 0], j], 0)
     return best_t, best_p.astype(np.int32), best_u, best_v

@@ -1,4 +1,4 @@
-"""Host side of the functional traversal kernels (``kernels/trace.cl``): one work-item per ray."""
+"""Host side of the functional traversal kernels (``kernels/trace.cl``): one work-item per packet."""
 
 from __future__ import annotations
 
@@ -14,6 +14,11 @@ from rtecl.errors import InputError, RteclError
 
 #: Rays per launch: bounds device memory for huge ray sets (32 B in, 24 B out per ray).
 CHUNK = 1 << 20
+
+#: Consecutive rays that share one walk of the tree by default. Results do not depend on it;
+#: on the PoCL CPU device packets of 4 (as in a thread of the engine) measured 2x slower per
+#: ray than single rays on Conference AO rays, so the default is 1.
+DEFAULT_PACKET = 1
 
 
 class StackOverflowError(RteclError):
@@ -67,15 +72,20 @@ class TraceResult:
 class Tracer:
     """A structure resident on one device, traced by the functional kernel."""
 
-    def __init__(self, image: AccelImage, rt: Runtime, stack_size: int | None = None):
+    def __init__(self, image: AccelImage, rt: Runtime, stack_size: int | None = None,
+                 packet: int = DEFAULT_PACKET):
+        if packet not in (1, 2, 4, 8, 16):
+            raise InputError(f"packet size: expected 1, 2, 4, 8 or 16 rays, got {packet!r}")
         self.image = image
         self.rt = rt
+        self.packet = packet
         depth = int(image.header["max_depth"])
         # Functional kernels are references, not the hardware: by default their stack holds the
         # deepest path, so they never overflow; the engine has the spec's 32 entries.
         self.stack_size = stack_size or max(32, -(-(depth + 1) // 8) * 8)
         self.buffer = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
-        defines = (("ACCEL", str(int(image.layout))), ("STACK_SIZE", str(self.stack_size)))
+        defines = (("ACCEL", str(int(image.layout))), ("STACK_SIZE", str(self.stack_size)),
+                   ("PACKET", str(packet)))
         self.kernel = rt.kernel("trace.cl", "trace", defines)
 
     def trace(self, rays: np.ndarray, any_hit: bool = False) -> TraceResult:
@@ -84,7 +94,8 @@ class Tracer:
         n = len(rays)
         hits = np.empty(n, L.HIT)
         counts = np.empty(n, L.TRAVERSAL_COUNTS)
-        status = np.empty(n, np.uint32)
+        pk = self.packet
+        status = np.empty(-(-n // pk), np.uint32)
         ctx, q = self.rt.context, self.rt.queue
         seconds = 0.0
         step = min(CHUNK, max(n, 1))
@@ -92,23 +103,25 @@ class Tracer:
         d_rays = cl.Buffer(ctx, mf.READ_ONLY, step * L.RAY.itemsize)
         d_hits = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.HIT.itemsize)
         d_counts = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.TRAVERSAL_COUNTS.itemsize)
-        d_status = cl.Buffer(ctx, mf.WRITE_ONLY, step * 4)
+        d_status = cl.Buffer(ctx, mf.WRITE_ONLY, -(-step // pk) * 4)
         for s in range(0, n, step):
             m = min(step, n - s)
             cl.enqueue_copy(q, d_rays, rays[s : s + m])
             self.kernel.set_args(self.buffer, d_rays, d_hits, d_counts, d_status,
                                  np.uint32(m), np.int32(any_hit))
-            ev = cl.enqueue_nd_range_kernel(q, self.kernel, (m,), None)
+            packets = -(-m // pk)
+            ev = cl.enqueue_nd_range_kernel(q, self.kernel, (packets,), None)
             cl.enqueue_copy(q, hits[s : s + m], d_hits)
             cl.enqueue_copy(q, counts[s : s + m], d_counts)
-            cl.enqueue_copy(q, status[s : s + m], d_status, wait_for=[ev])
+            cl.enqueue_copy(q, status[s // pk : s // pk + packets], d_status, wait_for=[ev])
             q.finish()
             seconds += (ev.profile.end - ev.profile.start) * 1e-9
         if status.any():
-            i = int(np.flatnonzero(status)[0])
+            i = int(np.flatnonzero(status)[0]) * pk
             raise StackOverflowError(
                 f"ray {i}: traversal stack overflow ({self.stack_size} entries; the "
-                f"{self.image.layout.name} tree is {int(self.image.header['max_depth'])} levels deep)"
+                f"{self.image.layout.name} tree is {int(self.image.header['max_depth'])} levels deep"
+                + (f"; in the packet of rays {i}..{i + pk - 1})" if pk > 1 else ")")
             )
         return TraceResult(hits["t"], hits["prim"], hits["u"], hits["v"],
                            counts["nodes"], counts["tris"], seconds)

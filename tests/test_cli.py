@@ -117,6 +117,18 @@ def test_render_png_and_exr_deterministic(capsys, tmp_path):
     assert code == 0 and read_image(tmp_path / "d.png").shape == (16, 16)
 
 
+def test_image_files_round_trip(tmp_path):
+    from rtecl.imagefile import write_image
+
+    img = np.random.default_rng(1).random((5, 7)).astype(np.float32)
+    write_image(tmp_path / "x.exr", img)
+    np.testing.assert_array_equal(read_image(tmp_path / "x.exr"), img)
+    write_image(tmp_path / "x.png", img)
+    png = read_image(tmp_path / "x.png")  # sRGB-encoded 8 bit, decoded to [0, 1]
+    linear = np.where(png <= 0.04045, png / 12.92, ((png + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(linear, img, atol=0.01)
+
+
 def test_render_bad_output(capsys, tmp_path):
     code, _, err = run(capsys, "render", "--scene", "tiny", "--spp", "1", "--width", "8", "--height", "8",
                        "--out", str(tmp_path / "x.gif2"))

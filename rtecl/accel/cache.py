@@ -1,0 +1,53 @@
+"""On-disk cache of built images, keyed by scene content, structure, parameters and layout."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+from rtecl import catalog
+from rtecl.accel.image import AccelImage
+
+#: Bump whenever the bytes a builder emits change for the same input (record layouts, node order,
+#: builder algorithm), so that stale cached images are never reused.
+LAYOUT_VERSION = 1
+
+
+def cache_folder(cache_dir=None) -> Path:
+    """``cache_dir``, else ``catalog.cache_dir()``; builds go in ``builds/``."""
+    return (Path(cache_dir) if cache_dir else catalog.cache_dir()) / "builds"
+
+
+def cache_path(scene, accel: str, params, cache_dir=None) -> Path:
+    """Where the image of ``scene`` built as ``accel`` with ``params`` is cached."""
+    h = hashlib.sha256()
+    for part in (scene.digest(), accel, json.dumps(params.as_dict(), sort_keys=True),
+                 str(LAYOUT_VERSION)):
+        h.update(part.encode())
+        h.update(b"\0")
+    return cache_folder(cache_dir) / f"{accel}-{h.hexdigest()}.npz"
+
+
+def load(path: Path) -> AccelImage | None:
+    """The cached image at ``path``; None if absent or unreadable (it is then rebuilt)."""
+    try:
+        return AccelImage.load(path)
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
+        return None
+
+
+def store(image: AccelImage, path: Path) -> None:
+    """Write ``image`` to ``path`` atomically, so concurrent readers never see half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            image.save(f)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
