@@ -25,32 +25,48 @@ class AOParams:
     seed: int = 0
 
 
-def ao_rays(scene: Scene, primary: np.ndarray, t: np.ndarray, prim: np.ndarray,
-            pixels: np.ndarray, params: AOParams) -> tuple[np.ndarray, np.ndarray]:
-    """AO rays of the primary hits in ``pixels`` (indices into ``primary``/``t``/``prim``).
-
-    Returns rays (float32, (M, 8)) and, per ray, the pixel it belongs to; pixels whose primary
-    ray missed spawn none. Sample k of pixel p is always the same ray.
-    """
-    pixels = pixels[prim[pixels] >= 0]
-    spp = params.spp
+def surface_frames(scene: Scene, primary: np.ndarray, t: np.ndarray, prim: np.ndarray,
+                   pixels: np.ndarray, params: AOParams) -> tuple[np.ndarray, np.ndarray]:
+    """AO ray origins (offset off the surface) and normals (towards the viewer), float64 (P, 3),
+    of the primary hits of ``pixels``, which must all have hit something."""
     o = primary[pixels, 0:3].astype(np.float64)
     d = primary[pixels, 4:7].astype(np.float64)
     p = o + d * t[pixels, None].astype(np.float64)
     n = scene.normals(prim[pixels]).astype(np.float64)
     # Face the viewer: AO is sampled on the side the primary ray came from.
     n *= np.where((n * d).sum(axis=1) > 0, -1.0, 1.0)[:, None]
-    diag = scene.diagonal
-    owner = np.repeat(pixels, spp)
-    sample = np.tile(np.arange(spp), len(pixels))
+    return p + n * (params.offset * scene.diagonal), n
+
+
+def ao_sample_rays(origins: np.ndarray, normals: np.ndarray, owner: np.ndarray, sample: np.ndarray,
+                   params: AOParams, diagonal: float) -> np.ndarray:
+    """Sample ``sample[k]`` of pixel ``owner[k]`` from the frame (``origins[k]``, ``normals[k]``):
+    float32 (M, 8) rays of length ``params.length * diagonal``. The same (pixel, sample) is always
+    the same ray, whichever batch or shader model asks for it."""
     u1 = uniform(params.seed, owner, sample, 0)
     u2 = uniform(params.seed, owner, sample, 1)
-    nn = np.repeat(n, spp, axis=0)
     rays = np.empty((len(owner), 8), np.float32)
-    rays[:, 0:3] = np.repeat(p + n * (params.offset * diag), spp, axis=0)
+    rays[:, 0:3] = origins
     rays[:, 3] = 0.0
-    rays[:, 4:7] = cosine_hemisphere(nn, u1, u2)
-    rays[:, 7] = params.length * diag
+    rays[:, 4:7] = cosine_hemisphere(normals, u1, u2)
+    rays[:, 7] = params.length * diagonal
+    return rays
+
+
+def ao_rays(scene: Scene, primary: np.ndarray, t: np.ndarray, prim: np.ndarray,
+            pixels: np.ndarray, params: AOParams) -> tuple[np.ndarray, np.ndarray]:
+    """All AO rays of the primary hits in ``pixels`` (indices into ``primary``/``t``/``prim``).
+
+    Returns rays (float32, (M, 8)) and, per ray, the pixel it belongs to; pixels whose primary
+    ray missed spawn none.
+    """
+    pixels = pixels[prim[pixels] >= 0]
+    spp = params.spp
+    origins, normals = surface_frames(scene, primary, t, prim, pixels, params)
+    owner = np.repeat(pixels, spp)
+    sample = np.tile(np.arange(spp), len(pixels))
+    rays = ao_sample_rays(np.repeat(origins, spp, axis=0), np.repeat(normals, spp, axis=0),
+                          owner, sample, params, scene.diagonal)
     return rays, owner
 
 

@@ -18,6 +18,11 @@
 #ifndef STACK_SIZE
 #define STACK_SIZE 32
 #endif
+/* Where stacks live: private arrays in the functional kernels, global memory in the engine,
+ * whose whole state persists between launches. */
+#ifndef STACK_SPACE
+#define STACK_SPACE __private
+#endif
 
 /* A deferred subtree: 4 B ref plus near/far per ray (36 B for a 4-ray packet, SPEC §1.1). */
 typedef struct { uint ref; float near[PACKET]; float far[PACKET]; } StackEntry;
@@ -77,7 +82,7 @@ inline int step_children(uint ref0, uint ref1,
 
 /* Pop entries until one still has an active ray after clipping to the hits found so far.
  * Returns 0 when the stack is empty: the thread's rays are finished. */
-inline int stack_pop(StackEntry *stack, int *sp, const float best_t[PACKET],
+inline int stack_pop(STACK_SPACE StackEntry *stack, int *sp, const float best_t[PACKET],
                      uint *ref, float near[PACKET], float far[PACKET])
 {
     while (*sp > 0) {

@@ -36,6 +36,23 @@ def build_options(f):
     return f
 
 
+def ao_frame_options(f):
+    """Scene, structure, AO sampling and image size: what ``render`` and ``simulate`` share."""
+    for opt in reversed([
+        click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default)."),
+        click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True),
+        click.option("--spp", type=click.IntRange(1), default=16, show_default=True, help="AO rays per pixel."),
+        click.option("--width", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
+        click.option("--height", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
+        click.option("--seed", type=int, default=0, show_default=True),
+        click.option("--ao-length", type=click.FloatRange(min=0, min_open=True), default=0.1,
+                     show_default=True,
+                     help="Maximum AO ray length as a fraction of the scene's bounding-box diagonal."),
+    ]):
+        f = opt(f)
+    return f
+
+
 def _params(bins, leaf_size):
     from rtecl.accel.params import BuildParams
 
@@ -165,14 +182,7 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
 
 
 @cli.command()
-@click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default).")
-@click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True)
-@click.option("--spp", type=click.IntRange(1), default=16, show_default=True, help="AO rays per pixel.")
-@click.option("--width", type=click.IntRange(1), default=None, help="Default: the camera preset's.")
-@click.option("--height", type=click.IntRange(1), default=None, help="Default: the camera preset's.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--ao-length", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True,
-              help="Maximum AO ray length as a fraction of the scene's bounding-box diagonal.")
+@ao_frame_options
 @click.option("--out", "out_path", default="ao.png", show_default=True, type=click.Path(dir_okay=False),
               help="Image file: .png (8-bit sRGB) or .exr (float).")
 @build_options
@@ -201,6 +211,73 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
     click.echo(f"{out_path}: {cam.width}x{cam.height}, {sc.name} ({sc.triangle_count:,} triangles, {accel}), "
                f"{rays:,} rays in {res.trace_s:.2f} s kernel / {res.wall_s:.2f} s wall "
                f"({rays / max(res.trace_s, 1e-9) / 1e6:.2f} Mrays/s) on {rt.name}")
+
+
+@cli.command()
+@ao_frame_options
+@click.option("--shader", type=click.Choice(("tail", "continuation")), default="tail", show_default=True,
+              help="Shader model: tail recursion or continuations (SPEC §4).")
+@click.option("--in-flight", type=click.IntRange(1), default=1, show_default=True,
+              help="Continuations: AO rays a pixel has in flight at once.")
+@click.option("--batch", type=click.IntRange(1), default=None,
+              help="Pixels per batch (bounds memory; default: the whole frame).")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
+              help="TOML file of engine parameters (rtecl.engine.config.EngineConfig fields).")
+@click.option("--l2/--no-l2", default=None, help="With or without the shared L2 (default: off).")
+@click.option("--l1-kb", type=int, default=None, help="Size of each L1 cache (node and vertex) in kB.")
+@click.option("--l1-ways", type=int, default=None, help="Ways of each L1 cache.")
+@click.option("--l1-line", type=int, default=None, help="Line size of each L1 cache in bytes.")
+@click.option("--l2-kb", type=int, default=None, help="L2 size in kB.")
+@click.option("--threads", type=int, default=None, help="Threads of 4 rays in flight.")
+@click.option("--mem-latency", type=int, default=None, help="Main memory latency in cycles.")
+@click.option("--l2-latency", type=int, default=None, help="L2 latency in cycles.")
+@click.option("--clock-ghz", type=float, default=None, help="Clock that converts cycles into seconds.")
+@click.option("--launch-cycles", type=int, default=None, help="Cycles per kernel launch between shading.")
+@click.option("--stack-spill/--no-stack-spill", default=None, help="Spill stack overflow to memory.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
+              help="Write the record (figures, raw counters, config) as JSON.")
+@click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
+              help="Write the AO image (.png or .exr).")
+@build_options
+@device_option
+def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, batch, config_path,
+             l2, l1_kb, l1_ways, l1_line, l2_kb, threads, mem_latency, l2_latency, clock_ghz, launch_cycles,
+             stack_spill, json_path, image_path, bins, leaf_size, cache_dir, device):
+    """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
+    import dataclasses
+
+    from rtecl.camera import camera_for
+    from rtecl.catalog import load_scene
+    from rtecl.device import runtime
+    from rtecl.engine import EngineConfig, simulate as run
+    from rtecl.engine.report import format_column
+    from rtecl.host.ao import AOParams
+    from rtecl.imagefile import check_image_path, write_image
+
+    if image_path:
+        check_image_path(image_path)
+    cfg = EngineConfig.from_toml(config_path) if config_path else EngineConfig()
+    cfg = cfg.replace(
+        l2=l2, l1_node_kb=l1_kb, l1_vertex_kb=l1_kb, l1_node_ways=l1_ways, l1_vertex_ways=l1_ways,
+        l1_node_line=l1_line, l1_vertex_line=l1_line, l2_kb=l2_kb, threads=threads,
+        mem_latency=mem_latency, l2_latency=l2_latency, clock_ghz=clock_ghz,
+        launch_cycles=launch_cycles, stack_spill=stack_spill,
+    )
+    rt = runtime(device)
+    sc = load_scene(scene_name)
+    cam = camera_for(sc)
+    cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
+    img = _build(sc, accel, bins, leaf_size, cache_dir)
+    ao = AOParams(spp=spp, length=ao_length, seed=seed)
+    result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True)
+    rec = result.record
+    click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {accel}, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
+               f"{cam.width}x{cam.height}x{spp} on {rt.name}")
+    click.echo(format_column(rec))
+    if json_path:
+        Path(json_path).write_text(json.dumps(rec, indent=2))
+    if image_path:
+        write_image(image_path, result.image)
 
 
 def main(argv=None):

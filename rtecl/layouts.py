@@ -99,7 +99,66 @@ IMAGE_HEADER = _dtype(
     64,
 )
 
-#: All records mirrored in kernels/layouts.h, by C struct name.
+# ---- the cycle-level engine (kernels/engine_layouts.h); a thread always carries 4 rays ----
+
+U8 = "<u8"
+
+#: Rays per engine thread (SPEC §1.1).
+ENGINE_PACKET = 4
+
+#: A ray waiting in a queue in main memory (40 B): the ray, the shader's id for it, flags
+#: (bit 0: occlusion ray, done at its first hit). Reading one is ray traffic.
+QUEUE_RAY = _dtype([("ray", RAY), ("id", U4), ("flags", U4)], 40)
+QUEUE_RAY_ANY_HIT = 1
+
+#: A finished ray as the IO unit writes it to the output queue (32 B): its hit, id, and the
+#: cycle it left the engine (the shader runs then, to within one launch).
+RESULT = _dtype([("hit", HIT), ("id", U4), ("pad", U4), ("cycle", U8)], 32)
+
+#: Per-ray precomputation (48 B), kernels/ray.h ``RayPre``.
+RAY_PRE = _dtype([("org", F4, 3), ("invd", F4, 3), ("kx", I4), ("ky", I4), ("kz", I4),
+                  ("sx", F4), ("sy", F4), ("sz", F4)], 48)
+
+#: A stack entry of a 4-ray thread (36 B, SPEC §1.1): node ref, then near and far per ray.
+STACK_ENTRY = _dtype([("ref", U4), ("near", F4, ENGINE_PACKET), ("far", F4, ENGINE_PACKET)], 36)
+
+#: One way of a cache set (24 B): the line number held (0xFFFFFFFF: empty), the LRU stamp of its
+#: last access, and the cycle its fill arrives (later than now: a miss in flight, which later
+#: requests for the line merge with).
+CACHE_WAY = _dtype([("tag", U4), ("pad", U4), ("stamp", U8), ("ready", U8)], 24)
+CACHE_EMPTY = 0xFFFFFFFF
+
+#: An engine thread (4 rays) between launches. ``unit``: 0 idle, 1 wants the traversal unit,
+#: 2 the geometry unit, 3 done (results go out at ``ready``). ``flags``: bit 0 the data of the
+#: next pass has arrived (no cache lookup), bit 1 waiting for memory, bit 2 a stack pop is due.
+#: ``since``: the cycle an idle thread became idle. Unused lanes have near > far.
+ENGINE_THREAD = _dtype(
+    [
+        ("ready", U8), ("since", U8), ("unit", U4), ("flags", U4), ("ref", U4), ("sp", U4),
+        ("leaf_k", U4), ("nrays", U4),
+        ("id", U4, ENGINE_PACKET), ("rflags", U4, ENGINE_PACKET),
+        ("tmin", F4, ENGINE_PACKET), ("tmax", F4, ENGINE_PACKET), ("near", F4, ENGINE_PACKET),
+        ("far", F4, ENGINE_PACKET), ("best_t", F4, ENGINE_PACKET), ("hit", HIT, ENGINE_PACKET),
+        ("pre", RAY_PRE, ENGINE_PACKET),
+    ],
+    8 * 2 + 4 * 6 + 16 * 2 + 16 * 5 + 64 + 192,
+)
+THREAD_IDLE, THREAD_TRAV, THREAD_GEOM, THREAD_DONE = 0, 1, 2, 3
+
+#: Engine registers between launches (64 B). The input queue is a ring of ``q_cap`` QUEUE_RAY
+#: records, ``q_head`` .. ``q_tail`` (monotonic counts; slot = count % q_cap). ``stop`` says why
+#: the last launch returned (ENGINE_STOP_*); ``error_ray`` names the ray of an error.
+ENGINE_STATE = _dtype(
+    [
+        ("now", U8), ("trav_free", U8), ("geom_free", U8), ("io_free", U8),
+        ("q_head", U4), ("q_tail", U4), ("q_cap", U4), ("res_count", U4),
+        ("res_cap", U4), ("more_pending", U4), ("stop", U4), ("error_ray", U4),
+    ],
+    64,
+)
+ENGINE_STOP_LAUNCH, ENGINE_STOP_IDLE, ENGINE_STOP_REFILL, ENGINE_STOP_RESULTS, ENGINE_STOP_OVERFLOW = range(5)
+
+#: All records mirrored in kernels/layouts.h (and kernels/engine_layouts.h), by C struct name.
 C_STRUCTS = {
     "Ray": RAY,
     "Hit": HIT,
@@ -109,6 +168,13 @@ C_STRUCTS = {
     "NbvhNode": NBVH_NODE,
     "CbvhNode": CBVH_NODE,
     "ImageHeader": IMAGE_HEADER,
+    "QueueRay": QUEUE_RAY,
+    "Result": RESULT,
+    "RayPre": RAY_PRE,
+    "EngineStackEntry": STACK_ENTRY,
+    "CacheWay": CACHE_WAY,
+    "EngineThread": ENGINE_THREAD,
+    "EngineState": ENGINE_STATE,
 }
 
 

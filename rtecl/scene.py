@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 
 import numpy as np
@@ -50,7 +51,7 @@ class Scene:
     def triangle_count(self) -> int:
         return len(self.triangles)
 
-    @property
+    @functools.cached_property  # a pass over every vertex: shaders ask for it per launch
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) of all vertices, float32."""
         flat = self.triangles.reshape(-1, 3)

@@ -141,3 +141,51 @@ def test_bad_mesh_file(capsys, tmp_path, text):
     path.write_text(text)
     code, _, err = run(capsys, "scene", "info", str(path))
     assert "bad.obj" in one_line_error(code, err)
+
+
+SIM_KEYS = {
+    "scene", "triangles", "accel", "shader", "l2", "treelets", "width", "height", "spp", "rays",
+    "cycles", "clock_ghz", "throughput_mrays", "l1_hit_vertices", "l1_hit_nodes",
+    "l1_bw_vertices_gbs", "l1_bw_nodes_gbs", "l2_hit_vertices", "l2_hit_nodes",
+    "l2_bw_vertices_gbs", "l2_bw_nodes_gbs", "ray_bw_gbs", "mem_bw_gbs", "latency_cycles",
+    "queue_switches", "avg_queue_size", "host_s", "sim_rays_per_host_s", "sim_cycles_per_host_s",
+    "config", "counters",
+}
+
+
+@pytest.mark.parametrize("shader, l2", [("tail", "--l2"), ("continuation", "--no-l2")])
+def test_simulate_json_and_image(capsys, tmp_path, shader, l2):
+    js, img = tmp_path / "s.json", tmp_path / "s.png"
+    code, out, err = run(capsys, "simulate", "--scene", "tiny", "--shader", shader, l2, "--spp", "2",
+                         "--width", "12", "--height", "8", "--json", str(js), "--image", str(img),
+                         "--l1-kb", "8", "--threads", "16")
+    assert code == 0, err
+    assert "L1 hit rate nodes" in out and "throughput" in out
+    rec = json.loads(js.read_text())
+    assert SIM_KEYS <= rec.keys()
+    assert rec["shader"] == shader and rec["l2"] == (l2 == "--l2") and rec["treelets"] is False
+    assert rec["config"]["l1_node_kb"] == rec["config"]["l1_vertex_kb"] == 8
+    assert rec["config"]["threads"] == 16
+    assert (rec["l2_hit_nodes"] is None) == (l2 == "--no-l2")
+    assert rec["queue_switches"] is None and rec["avg_queue_size"] is None
+    assert rec["rays"] == rec["counters"]["rays_finished"] > 12 * 8
+    assert read_image(img).shape == (8, 12)
+
+
+def test_simulate_config_file_and_bad_combinations(capsys, tmp_path):
+    cfg = tmp_path / "e.toml"
+    cfg.write_text("[engine]\nthreads = 8\nmem_latency = 300\n")
+    js = tmp_path / "s.json"
+    code, _, err = run(capsys, "simulate", "--scene", "tiny", "--spp", "1", "--width", "4", "--height", "4",
+                       "--config", str(cfg), "--mem-latency", "200", "--json", str(js))
+    assert code == 0, err
+    conf = json.loads(js.read_text())["config"]
+    assert conf["threads"] == 8 and conf["mem_latency"] == 200  # the command line wins
+    for args, names in [(["--l1-line", "24"], "24"), (["--threads", "0"], "threads"),
+                        (["--l2", "--l2-kb", "1", "--l1-line", "128"], "l2_line")]:
+        code, _, err = run(capsys, "simulate", "--scene", "tiny", *args)
+        assert names in one_line_error(code, err)
+    cfg.write_text("thread = 8\n")
+    code, _, err = run(capsys, "simulate", "--scene", "tiny", "--config", str(cfg))
+    line = one_line_error(code, err)
+    assert "e.toml" in line and "thread" in line

@@ -16,7 +16,7 @@ def _device_layout(rt, struct, dtype):
         f"out[{i + 1}] = (uint)((__private char *)&x.{f} - (__private char *)&x);"
         for i, f in enumerate(fields)
     ]
-    src = '#include "layouts.h"\n__kernel void k(__global uint *out) {\n' + "\n".join(lines) + "\n}\n"
+    src = '#include "engine_layouts.h"\n__kernel void k(__global uint *out) {\n' + "\n".join(lines) + "\n}\n"
     prg = cl.Program(rt.context, src).build(options=[f"-I{KERNEL_DIR}"])
     out = np.zeros(len(fields) + 1, np.uint32)
     buf = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, out.nbytes)

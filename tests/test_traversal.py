@@ -11,16 +11,9 @@ from rtecl.reference import brute_force
 from rtecl.scene import Scene
 from rtecl.trace import StackOverflowError, Tracer, validate_rays
 
+from raygen import random_rays
+
 ACCELS = ("bkd", "nbvh", "cbvh")
-
-
-def random_rays(n, lo, hi, rng, tmax=np.inf):
-    rays = np.zeros((n, 8), np.float32)
-    rays[:, 0:3] = rng.uniform(lo, hi, (n, 3))
-    d = rng.normal(size=(n, 3))
-    rays[:, 4:7] = d / np.linalg.norm(d, axis=1, keepdims=True)
-    rays[:, 7] = tmax
-    return rays
 
 
 def soup(n, seed, spread=0.15):

@@ -1,0 +1,50 @@
+"""The cycle-level model of the ray traversal engine (SPEC §1, §4, §5).
+
+``simulate`` runs one frame of ambient occlusion through the engine and returns the record that
+``rtecl simulate`` prints and writes as JSON.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rtecl.engine.config import EngineConfig
+from rtecl.engine.frame import FrameResult, run_frame
+from rtecl.engine.machine import Engine
+from rtecl.engine.report import figures
+
+__all__ = ["Engine", "EngineConfig", "FrameResult", "SimulationRun", "simulate"]
+
+
+@dataclasses.dataclass
+class SimulationRun:
+    """A simulated frame: the JSON record, the image (H, W) and the frame's raw result."""
+
+    record: dict
+    image: np.ndarray
+    frame: FrameResult
+
+
+def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "tail",
+             in_flight: int = 1, batch: int | None = None, progress: bool = False) -> SimulationRun:
+    """One AO frame of ``scene`` (structure ``image``) on the engine with ``config``."""
+    from rtecl.host.shaders import SHADERS
+
+    kwargs = {"in_flight": in_flight} if shader == "continuation" else {}
+    sh = SHADERS[shader](scene, camera.rays(), ao, **kwargs)
+    engine = Engine(image, rt, config)
+    frame = run_frame(engine, sh, batch=batch, progress=progress)
+    rec = {
+        "scene": scene.name, "triangles": scene.triangle_count, "accel": image.layout.name.lower(),
+        "shader": shader, "l2": config.l2, "treelets": False, "width": camera.width,
+        "height": camera.height, "spp": ao.spp, "seed": ao.seed, "device": rt.name,
+        "queue_switches": None, "avg_queue_size": None,
+    }
+    rec.update(figures(frame.counters, frame.cycles, config, frame.host_s))
+    rec["in_flight"] = in_flight if shader == "continuation" else None
+    rec["batch"] = batch
+    rec["counters"] = frame.counters
+    rec["config"] = config.as_dict()
+    return SimulationRun(rec, frame.image.reshape(camera.height, camera.width), frame)

@@ -1,0 +1,175 @@
+"""Parameters of the cycle-level engine, each with a default from the spec, a unit and a help."""
+
+import dataclasses
+import math
+from typing import ClassVar
+
+from rtecl.errors import InputError
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: setup.cfg installs tomli there
+    import tomli as tomllib
+
+#: Rays per thread: the spec fixes the packet width, so it is not a parameter.
+PACKET = 4
+
+CACHES = ("l1_node", "l1_vertex", "l2")
+
+# Lower bounds and how to say them; a zero-latency traversal or geometry unit would let a thread
+# pass through a unit in the cycle it entered, which the pipeline model cannot express.
+_MINIMUM = {
+    "threads": (1, "thread"), "stack_entries": (1, "stack entry"), "trav_latency": (1, "cycle"),
+    "geom_latency": (1, "cycle"), "geom_cycles_per_ray": (1, "cycle"), "l2_latency": (0, "cycles"),
+    "mem_latency": (0, "cycles"), "io_latency": (0, "cycles"), "launch_cycles": (1, "cycle"),
+    "queue_capacity": (256, "ray records"),
+    **{f"{c}_kb": (1, "kB") for c in CACHES}, **{f"{c}_ways": (1, "way") for c in CACHES},
+}
+
+
+def _field(default, unit, help):
+    return dataclasses.field(default=default, metadata={"unit": unit, "help": help})
+
+
+def _pow2(n):
+    return n > 0 and n & (n - 1) == 0
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineConfig:
+    """Configuration of the simulated engine; every field is validated on construction."""
+
+    PACKET: ClassVar[int] = PACKET
+
+    threads: int = _field(64, "threads", "threads of 4 rays in flight (spec: 64)")
+    stack_entries: int = _field(32, "entries", "per-thread stack entries of 36 B each (spec: 32)")
+    stack_spill: bool = _field(False, "flag", "spill stack overflow to main memory, counted as "
+                               "memory traffic, instead of an error (spec: off)")
+    trav_latency: int = _field(14, "cycles", "traversal unit pipeline latency; it accepts one "
+                               "thread per cycle (spec: 14)")
+    geom_latency: int = _field(36, "cycles", "geometry unit latency (spec: 36)")
+    geom_cycles_per_ray: int = _field(2, "cycles", "pipeline stages a ray occupies in the geometry "
+                                      "unit, so a 4-ray thread takes 8 cycles (spec: 2)")
+    l1_node_kb: int = _field(32, "kB", "L1 node cache size (spec: 32 kB)")
+    l1_node_ways: int = _field(4, "ways", "L1 node cache associativity (spec: 4)")
+    l1_node_line: int = _field(16, "bytes", "L1 node cache line size (spec: 16 B, one node)")
+    l1_vertex_kb: int = _field(32, "kB", "L1 vertex cache size (spec: 32 kB)")
+    l1_vertex_ways: int = _field(4, "ways", "L1 vertex cache associativity (spec: 4)")
+    l1_vertex_line: int = _field(16, "bytes", "L1 vertex cache line size (spec: 16 B, one vertex)")
+    l2: bool = _field(False, "flag", "add the optional shared L2 between the L1s and memory "
+                      "(spec: optional, off)")
+    l2_kb: int = _field(1024, "kB", "L2 size (spec: 1 MB)")
+    l2_ways: int = _field(4, "ways", "L2 associativity (spec: 4)")
+    l2_line: int = _field(64, "bytes", "L2 line size (spec: 64 B)")
+    l2_latency: int = _field(100, "cycles", "L2 hit latency (spec: 100)")
+    mem_latency: int = _field(600, "cycles", "main memory latency (spec: 600)")
+    clock_ghz: float = _field(2.0, "GHz", "engine clock, converts cycles to time (spec: 2 GHz)")
+    io_latency: int = _field(0, "cycles", "from the IO unit taking rays off the input queue to the "
+                             "thread being ready; 0 because the IO unit reads the sequential queue "
+                             "ahead of need, so loading costs bandwidth but no latency")
+    launch_cycles: int = _field(200_000, "cycles", "cycles one kernel launch simulates before the "
+                                "host shades the results (simulator choice: 200000)")
+    queue_capacity: int = _field(1 << 20, "ray records", "ray records the device input queue "
+                                 "holds (simulator choice: 2**20)")
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type is bool and not isinstance(value, bool):
+                raise InputError(f"engine config: {f.name}={value!r}: expected true or false")
+            if f.type is int and (isinstance(value, bool) or not isinstance(value, int)):
+                raise InputError(f"engine config: {f.name}={value!r}: expected an integer")
+        c = self.clock_ghz
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c <= 0:
+            raise InputError(f"engine config: clock_ghz={c!r}: expected a positive finite number")
+        # Frozen: the only way to normalise an int clock to float is behind the dataclass's back.
+        object.__setattr__(self, "clock_ghz", float(c))
+        for name, (low, what) in _MINIMUM.items():
+            if getattr(self, name) < low:
+                raise InputError(f"engine config: {name}={getattr(self, name)}: "
+                                 f"expected at least {low} {what}")
+        for cache in CACHES:
+            self._check_cache(cache)
+        for l1 in ("l1_node", "l1_vertex"):
+            # Checked even with the L2 off: turning it on from the CLI must not expose a bad file.
+            if self.l2_line < getattr(self, f"{l1}_line"):
+                raise InputError(f"engine config: l2_line={self.l2_line} is smaller than "
+                                 f"{l1}_line={getattr(self, l1 + '_line')}: an L2 line must "
+                                 "hold whole L1 lines")
+
+    def _check_cache(self, cache):
+        kb, ways, line = (getattr(self, f"{cache}_{p}") for p in ("kb", "ways", "line"))
+        size = f"{cache}_kb={kb}, {cache}_ways={ways}, {cache}_line={line}"
+        # Records are 16 B aligned, so a smaller or odd line would split a node or vertex.
+        if line < 16 or not _pow2(line):
+            raise InputError(f"engine config: {cache}_line={line}: expected a power of two of "
+                             "at least 16 bytes (records are 16 B aligned)")
+        if kb * 1024 % line:
+            raise InputError(f"engine config: {cache}_line={line} does not divide "
+                             f"{cache}_kb={kb} kB into whole lines")
+        lines = kb * 1024 // line
+        if lines % ways:
+            raise InputError(f"engine config: {size} give {lines} lines, not a multiple of "
+                             f"{cache}_ways={ways}")
+        # The set index is taken from address bits, which needs a power-of-two set count.
+        if not _pow2(lines // ways):
+            raise InputError(f"engine config: {size} give {lines // ways} sets: the number of "
+                             "sets must be a power of two")
+
+    @property
+    def packet(self):
+        """Rays per thread (fixed by the spec)."""
+        return PACKET
+
+    def cache_geometry(self, cache):
+        """(sets, ways, line bytes) of ``cache``, one of ``CACHES``."""
+        if cache not in CACHES:
+            raise InputError(f"engine config: unknown cache {cache!r}, expected one of "
+                             + ", ".join(CACHES))
+        kb, ways, line = (getattr(self, f"{cache}_{p}") for p in ("kb", "ways", "line"))
+        return kb * 1024 // line // ways, ways, line
+
+    def sets(self, cache):
+        """Number of sets of ``cache``, one of ``CACHES``."""
+        return self.cache_geometry(cache)[0]
+
+    def as_dict(self):
+        """All fields as a plain dict of JSON-able values."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **overrides):
+        """A validated copy with ``overrides`` applied; a None override keeps the current value."""
+        overrides = {k: v for k, v in overrides.items() if v is not None}
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise InputError(f"engine config: unknown parameter {unknown[0]!r}")
+        return dataclasses.replace(self, **overrides)
+
+    @classmethod
+    def from_toml(cls, path):
+        """Config from a TOML file of field names, at top level or all under an [engine] table."""
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except OSError as e:
+            raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(f"{path}: cannot parse as TOML: {e}") from None
+        if set(data) == {"engine"} and isinstance(data["engine"], dict):
+            data = data["engine"]
+        names = [f.name for f in dataclasses.fields(cls)]
+        for key in data:
+            if key not in names:
+                raise InputError(f"{path}: unknown engine parameter {key!r}; valid keys: "
+                                 + ", ".join(names))
+        try:
+            return cls(**data)
+        except InputError as e:
+            # Same message, but say which file to fix.
+            raise InputError(f"{path}: {e}") from None
+
+    @classmethod
+    def fields_help(cls):
+        """(name, type name, default, unit, help) of every field, for documentation."""
+        return [(f.name, f.type.__name__, f.default, f.metadata["unit"], f.metadata["help"])
+                for f in dataclasses.fields(cls)]

@@ -1,0 +1,44 @@
+"""The engine's raw event counters: one list of names, shared by the kernel and the report.
+
+The kernel sees each name as a macro ``C_<NAME>`` (its index into one ``ulong`` array), passed at
+build time from ``NAMES``, so the two sides cannot disagree. Derived figures (hit rates, GB/s)
+are computed from these in ``rtecl.engine.report``, never counted separately.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_CACHE = ("access", "hit", "merged", "miss")
+
+#: Counter names, in kernel index order.
+NAMES = (
+    # IO unit and queues
+    "rays_loaded", "rays_finished", "threads_loaded", "ray_bytes_read", "result_bytes_written",
+    # units
+    "trav_passes", "node_fetches", "geom_passes", "triangle_tests",
+    # caches: requests, hits, requests merged into a fill in flight, misses; bytes delivered
+    *(f"l1_node_{k}" for k in _CACHE), "l1_node_bytes",
+    *(f"l1_vertex_{k}" for k in _CACHE), "l1_vertex_bytes",
+    *(f"l2_node_{k}" for k in _CACHE), *(f"l2_vertex_{k}" for k in _CACHE),
+    "mem_lines", "mem_line_bytes", "stack_spill_bytes",
+    # thread-cycles by state: where the 64 threads' time went (they sum to threads x cycles)
+    "tc_idle", "tc_trav_pipe", "tc_geom_pipe", "tc_trav_mem", "tc_geom_mem",
+    "tc_trav_wait", "tc_geom_wait",
+    # cycles in which a unit issued nothing, by cause (a geometry issue that misses counts as
+    # idle waiting for memory: it used the issue cycle but not the unit)
+    "trav_idle_mem", "trav_idle_norays", "trav_idle_other",
+    "geom_idle_mem", "geom_idle_norays", "geom_idle_other", "geom_busy_cycles",
+    "max_stack_depth",
+)
+INDEX = {name: i for i, name in enumerate(NAMES)}
+
+
+def defines() -> tuple[tuple[str, str], ...]:
+    """Build-time macros ``C_<NAME>=index`` and ``N_COUNTERS``."""
+    return tuple((f"C_{n.upper()}", str(i)) for i, n in enumerate(NAMES)) + (("N_COUNTERS", str(len(NAMES))),)
+
+
+def as_dict(values: np.ndarray) -> dict[str, int]:
+    """Counter values by name (plain ints)."""
+    return {n: int(values[i]) for i, n in enumerate(NAMES)}

@@ -1,0 +1,86 @@
+"""A frame on the engine: the host's loop of launch, shade, submit, with conservation checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from rtecl import layouts as L
+from rtecl.engine.machine import Engine
+from rtecl.errors import RteclError
+
+
+class ConservationError(RteclError):
+    """Rays were lost or duplicated: the frame's statistics would be wrong."""
+
+
+@dataclasses.dataclass
+class FrameResult:
+    """What a frame produced: the image, the engine's raw counters, and host-side counts."""
+
+    image: np.ndarray  # flat, one value per pixel
+    counters: dict[str, int]  # engine counters plus the host's: rays_submitted, latency_sum, launches
+    cycles: int
+    host_s: float
+
+
+def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool = False) -> FrameResult:
+    """Trace a whole frame: primary rays of each batch of pixels, then whatever the shader
+    emits, until no queue holds a ray and the engine is idle.
+
+    A ray stored by the shader that handled a result of cycle c (the shader runs when the result
+    leaves the engine; the ray reaches the queue at the end of that launch) and finished at
+    cycle f has latency f - c. Every id the shader submitted must come back exactly once.
+    The counters are this frame's (the engine's caches stay warm across frames).
+    """
+    start = time.perf_counter()
+    before = engine.counters()  # an engine may run several frames: report this one's counts
+    n_pix = shader.n_pixels
+    batch = batch or n_pix
+    submitted_at = np.full(shader.id_count, -1, np.int64)
+    returned = np.zeros(shader.id_count, np.uint8)
+    latency_sum = 0
+    submitted = 0
+
+    def submit(records, cycles):
+        nonlocal submitted
+        ids = records["id"].astype(np.int64)
+        if np.any(submitted_at[ids] >= 0):
+            raise ConservationError(f"ray id {int(ids[submitted_at[ids] >= 0][0])} submitted twice")
+        submitted_at[ids] = cycles
+        submitted += len(records)
+        engine.submit(records)
+
+    # Progress in rays against the most a frame can have (misses spawn none: it may end early).
+    with tqdm(total=shader.id_count, desc=f"simulate {shader.name}", unit="ray", file=sys.stderr,
+              disable=not progress, leave=False) as bar:
+        for first in range(0, n_pix, batch):
+            pixels = np.arange(first, min(n_pix, first + batch))
+            submit(shader.begin(pixels), engine.now)
+            while True:
+                results, stop = engine.launch(engine.config.launch_cycles)
+                if len(results):
+                    ids = results["id"].astype(np.int64)
+                    np.add.at(returned, ids, 1)
+                    latency_sum += int(np.sum(results["cycle"].astype(np.int64) - submitted_at[ids]))
+                    spawned, cycles = shader.shade(results)
+                    if len(spawned):
+                        submit(spawned, cycles)
+                    bar.update(len(results))
+                if stop == L.ENGINE_STOP_IDLE and engine.queued == 0 and not len(results):
+                    break
+    counts = {k: v if k == "max_stack_depth" else v - before[k] for k, v in engine.counters().items()}
+    finished = int(np.count_nonzero(returned))
+    if finished != submitted or counts["rays_finished"] != submitted or np.any(returned > 1):
+        missing = np.flatnonzero((submitted_at >= 0) & (returned == 0))
+        raise ConservationError(
+            f"{submitted} rays submitted, {counts['rays_finished']} results "
+            f"({len(missing)} missing{', first id ' + str(int(missing[0])) if len(missing) else ''}; "
+            f"{int(np.sum(returned > 1))} returned twice)"
+        )
+    counts.update(rays_submitted=submitted, latency_sum=latency_sum, launches=engine.launches)
+    return FrameResult(shader.image(), counts, engine.now, time.perf_counter() - start)

@@ -1,0 +1,182 @@
+"""Host side of the cycle-level engine (``kernels/engine.cl``): its buffers, ray queue and launches.
+
+The engine's whole state stays in device buffers between launches; the host only appends rays
+to the input queue (a ring in global memory), reads the results a launch wrote, and reads the
+counters at the end. Rays the ring cannot take yet wait, in order, on the host: the kernel stops
+(without advancing time) when its ring runs dry while the host still holds rays, so the queue
+behaves as one unbounded FIFO.
+"""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+import pyopencl as cl
+
+from rtecl import layouts as L
+from rtecl.accel.image import AccelImage
+from rtecl.device import Runtime
+from rtecl.engine import counters
+from rtecl.engine.config import EngineConfig
+from rtecl.errors import RteclError
+
+
+class EngineStackOverflow(RteclError):
+    """A thread needed more stack entries than the engine has (and spilling is off)."""
+
+
+def _log2(n: int) -> int:
+    return n.bit_length() - 1
+
+
+class Engine:
+    """One simulated RTE on one structure, resident on an OpenCL device.
+
+    ``trace_capacity`` > 0 records the first that many cache requests as (cache, byte address)
+    pairs, cache 0 = L1 node, 1 = L1 vertex, 2 = L2 (in request order), for the cache tests.
+    """
+
+    def __init__(self, image: AccelImage, rt: Runtime, config: EngineConfig | None = None,
+                 trace_capacity: int = 0):
+        self.image, self.rt = image, rt
+        self.config = cfg = config or EngineConfig()
+        depth = int(image.header["max_depth"])
+        # With spilling the stack buffer holds the deepest path; the first stack_entries are on
+        # chip, the rest is memory traffic.
+        self.stack_cap = max(cfg.stack_entries, depth + 1) if cfg.stack_spill else cfg.stack_entries
+        self.kernel = rt.kernel("engine.cl", "engine_run", self._defines(trace_capacity > 0))
+        ctx = rt.context
+        mf = cl.mem_flags
+        self.d_image = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
+        self.q_cap = cfg.queue_capacity
+        self.res_cap = cfg.queue_capacity + L.ENGINE_PACKET * cfg.threads
+        rt.check_fits(self.q_cap * L.QUEUE_RAY.itemsize, "the engine's ray queue")
+        self.d_queue = cl.Buffer(ctx, mf.READ_ONLY, self.q_cap * L.QUEUE_RAY.itemsize)
+        self.d_results = cl.Buffer(ctx, mf.WRITE_ONLY, self.res_cap * L.RESULT.itemsize)
+        self.d_threads = rt.to_device(np.zeros(cfg.threads, L.ENGINE_THREAD), "threads", True)
+        stacks = np.zeros(cfg.threads * self.stack_cap, L.STACK_ENTRY)
+        self.d_stacks = rt.to_device(stacks, "stacks", True)
+        self.d_caches = [rt.to_device(self._empty_cache(c), c, True) for c in ("l1_node", "l1_vertex", "l2")]
+        self.state = np.zeros(1, L.ENGINE_STATE)
+        self.state["q_cap"] = self.q_cap
+        self.state["res_cap"] = self.res_cap
+        self.d_state = rt.to_device(self.state, "engine state", True)
+        self.d_counters = rt.to_device(np.zeros(len(counters.NAMES), np.uint64), "counters", True)
+        self.trace_capacity = trace_capacity
+        self.d_trace = cl.Buffer(ctx, mf.READ_WRITE, max(trace_capacity, 1) * 8)
+        self.d_trace_count = rt.to_device(np.zeros(1, np.uint32), "trace count", True)
+        self.pending: collections.deque[np.ndarray] = collections.deque()
+        self.launches = 0
+
+    def _defines(self, trace: bool) -> tuple:
+        cfg = self.config
+        d = {
+            "ACCEL": int(self.image.layout), "THREADS": cfg.threads,
+            "STACK_ENTRIES": cfg.stack_entries, "STACK_CAP": self.stack_cap,
+            "STACK_SPILL": int(cfg.stack_spill), "TRAV_LAT": cfg.trav_latency,
+            "GEOM_LAT": cfg.geom_latency, "GEOM_CYCLES": cfg.geom_cycles_per_ray * L.ENGINE_PACKET,
+            "IO_LAT": cfg.io_latency, "MEM_LAT": cfg.mem_latency, "L2": int(cfg.l2),
+            "L2_LAT": cfg.l2_latency, "TRACE": int(trace),
+            "TBITS": max(1, (cfg.threads - 1).bit_length()),  # bits of a thread index
+        }
+        for cache, prefix in (("l1_node", "L1N"), ("l1_vertex", "L1V"), ("l2", "L2")):
+            sets, ways, line = cfg.cache_geometry(cache)
+            d.update({f"{prefix}_SETS": sets, f"{prefix}_WAYS": ways, f"{prefix}_SHIFT": _log2(line)})
+        return tuple((k, str(v)) for k, v in d.items()) + counters.defines()
+
+    def _empty_cache(self, cache: str) -> np.ndarray:
+        sets, ways, _ = self.config.cache_geometry(cache)
+        c = np.zeros(sets * ways if cache != "l2" or self.config.l2 else 1, L.CACHE_WAY)
+        c["tag"] = L.CACHE_EMPTY
+        return c
+
+    @property
+    def now(self) -> int:
+        """The engine's current cycle."""
+        return int(self.state["now"][0])
+
+    @property
+    def queued(self) -> int:
+        """Rays waiting in the input queue (device ring and host overflow)."""
+        s = self.state[0]
+        return int(s["q_tail"] - s["q_head"]) + sum(len(p) for p in self.pending)
+
+    def submit(self, records: np.ndarray) -> None:
+        """Append QUEUE_RAY records to the input queue (in order)."""
+        if len(records):
+            self.pending.append(np.ascontiguousarray(records, L.QUEUE_RAY))
+
+    def _push_pending(self) -> None:
+        s = self.state[0]
+        q = self.rt.queue
+        while self.pending:
+            free = self.q_cap - int(s["q_tail"] - s["q_head"])
+            if free == 0:
+                break
+            rec = self.pending.popleft()
+            if len(rec) > free:
+                self.pending.appendleft(rec[free:])
+                rec = rec[:free]
+            tail = int(s["q_tail"]) % self.q_cap
+            first = min(len(rec), self.q_cap - tail)  # the ring may wrap: up to two copies
+            cl.enqueue_copy(q, self.d_queue, rec[:first], dst_offset=tail * L.QUEUE_RAY.itemsize)
+            if first < len(rec):
+                cl.enqueue_copy(q, self.d_queue, rec[first:], dst_offset=0)
+            s["q_tail"] = int(s["q_tail"]) + len(rec)
+
+    def launch(self, cycles: int) -> tuple[np.ndarray, int]:
+        """Run the engine for at most ``cycles`` cycles; returns (RESULT records, stop reason).
+
+        It stops early when it is idle with an empty queue (results wait for shading), when the
+        host must refill the ring, when the result buffer is full, or on a stack overflow.
+        """
+        self._push_pending()
+        s = self.state[0]
+        s["more_pending"] = int(bool(self.pending))
+        s["res_count"] = 0
+        q = self.rt.queue
+        cl.enqueue_copy(q, self.d_state, self.state)
+        self.kernel.set_args(self.d_image, self.d_queue, self.d_results, self.d_threads,
+                             self.d_stacks, *self.d_caches, self.d_state, self.d_counters,
+                             self.d_trace, self.d_trace_count, np.uint32(self.trace_capacity),
+                             np.uint64(self.now + cycles))
+        cl.enqueue_nd_range_kernel(q, self.kernel, (1,), (1,))
+        cl.enqueue_copy(q, self.state, self.d_state)
+        q.finish()
+        self.launches += 1
+        n = int(s["res_count"])
+        results = np.empty(n, L.RESULT)
+        if n:
+            cl.enqueue_copy(q, results, self.d_results)
+        stop = int(s["stop"])
+        if stop == L.ENGINE_STOP_OVERFLOW:
+            raise EngineStackOverflow(
+                f"ray {int(s['error_ray'])}: engine stack overflow ({self.config.stack_entries} "
+                f"entries; the {self.image.layout.name} tree is {int(self.image.header['max_depth'])} "
+                f"levels deep); use stack_spill to spill to memory"
+            )
+        return results, stop
+
+    def counters(self) -> dict[str, int]:
+        """Raw counters by name, with the idle time of idle threads up to now included."""
+        q = self.rt.queue
+        values = np.empty(len(counters.NAMES), np.uint64)
+        threads = np.empty(self.config.threads, L.ENGINE_THREAD)
+        cl.enqueue_copy(q, values, self.d_counters)
+        cl.enqueue_copy(q, threads, self.d_threads)
+        q.finish()
+        out = counters.as_dict(values)
+        idle = threads["unit"] == L.THREAD_IDLE
+        out["tc_idle"] += int(np.sum(self.now - threads["since"][idle].astype(np.int64)))
+        return out
+
+    def trace(self) -> np.ndarray:
+        """The recorded cache requests, (n, 2) uint32: cache id, byte address."""
+        count = np.empty(1, np.uint32)
+        cl.enqueue_copy(self.rt.queue, count, self.d_trace_count)
+        out = np.empty((int(count[0]), 2), np.uint32)
+        if len(out):
+            cl.enqueue_copy(self.rt.queue, out, self.d_trace)
+        self.rt.queue.finish()
+        return out

@@ -1,0 +1,97 @@
+"""Every figure a run reports, derived from the raw counters in this one place (SPEC §5).
+
+Hit rates are percent of requests; bandwidths are GB/s (1e9 B/s) at the configured clock.
+"""
+
+from __future__ import annotations
+
+from rtecl.engine.config import EngineConfig
+
+
+def _pct(num: int, den: int):
+    return 100.0 * num / den if den else None
+
+
+def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float) -> dict:
+    """The SPEC §5 figures and the where-the-cycles-went breakdown, from counters ``c``."""
+    seconds = cycles / (cfg.clock_ghz * 1e9) if cycles else 0.0
+
+    def gbs(nbytes):
+        return nbytes / seconds / 1e9 if seconds else None
+
+    l2 = cfg.l2
+    rays = c["rays_finished"]
+    ray_bytes = c["ray_bytes_read"] + c["result_bytes_written"]
+    thread_cycles = cfg.threads * cycles
+    out = {
+        "rays": rays,
+        "cycles": cycles,
+        "clock_ghz": cfg.clock_ghz,
+        "throughput_mrays": rays / seconds / 1e6 if seconds else None,
+        "l1_hit_vertices": _pct(c["l1_vertex_hit"], c["l1_vertex_access"]),
+        "l1_hit_nodes": _pct(c["l1_node_hit"], c["l1_node_access"]),
+        "l1_bw_vertices_gbs": gbs(c["l1_vertex_bytes"]),
+        "l1_bw_nodes_gbs": gbs(c["l1_node_bytes"]),
+        "l2_hit_vertices": _pct(c["l2_vertex_hit"], c["l2_vertex_access"]) if l2 else None,
+        "l2_hit_nodes": _pct(c["l2_node_hit"], c["l2_node_access"]) if l2 else None,
+        # What each L1 asks of the L2: its misses, one L1 line each.
+        "l2_bw_vertices_gbs": gbs(c["l1_vertex_miss"] * cfg.l1_vertex_line) if l2 else None,
+        "l2_bw_nodes_gbs": gbs(c["l1_node_miss"] * cfg.l1_node_line) if l2 else None,
+        "ray_bw_gbs": gbs(ray_bytes),
+        "mem_bw_gbs": gbs(c["mem_line_bytes"] + ray_bytes + c["stack_spill_bytes"]),
+        "latency_cycles": c["latency_sum"] / rays if rays else None,
+        "host_s": host_s,
+        "sim_rays_per_host_s": rays / host_s if host_s else None,
+        "sim_cycles_per_host_s": cycles / host_s if host_s else None,
+        # Where the cycles went.
+        "trav_utilisation": c["trav_passes"] / cycles if cycles else None,
+        "geom_utilisation": c["geom_busy_cycles"] / cycles if cycles else None,
+        "mean_threads_occupied": (thread_cycles - c["tc_idle"]) / cycles if cycles else None,
+        "trav_idle": {k: c[f"trav_idle_{k}"] / cycles if cycles else None for k in ("mem", "norays", "other")},
+        "geom_idle": {k: c[f"geom_idle_{k}"] / cycles if cycles else None for k in ("mem", "norays", "other")},
+        "thread_time": {
+            k: c[f"tc_{k}"] / thread_cycles if thread_cycles else None
+            for k in ("idle", "trav_pipe", "geom_pipe", "trav_mem", "geom_mem", "trav_wait", "geom_wait")
+        },
+    }
+    return out
+
+
+#: Rows of the printed column: (label, key, format).
+ROWS = (
+    ("rays", "rays", "{:,}"),
+    ("cycles", "cycles", "{:,}"),
+    ("throughput [Mrays/s]", "throughput_mrays", "{:.1f}"),
+    ("L1 hit rate vertices [%]", "l1_hit_vertices", "{:.1f}"),
+    ("L1 hit rate nodes [%]", "l1_hit_nodes", "{:.1f}"),
+    ("L1 bandwidth vertices [GB/s]", "l1_bw_vertices_gbs", "{:.2f}"),
+    ("L1 bandwidth nodes [GB/s]", "l1_bw_nodes_gbs", "{:.2f}"),
+    ("L2 hit rate vertices [%]", "l2_hit_vertices", "{:.1f}"),
+    ("L2 hit rate nodes [%]", "l2_hit_nodes", "{:.1f}"),
+    ("L2 bandwidth vertices [GB/s]", "l2_bw_vertices_gbs", "{:.2f}"),
+    ("L2 bandwidth nodes [GB/s]", "l2_bw_nodes_gbs", "{:.2f}"),
+    ("ray bandwidth [GB/s]", "ray_bw_gbs", "{:.2f}"),
+    ("memory bandwidth [GB/s]", "mem_bw_gbs", "{:.2f}"),
+    ("latency [cycles]", "latency_cycles", "{:,.0f}"),
+    ("queue switches", "queue_switches", "{:,}"),
+    ("avg. queue size", "avg_queue_size", "{:.0f}"),
+    ("traversal unit busy [%]", "trav_utilisation", "{:.1%}"),
+    ("geometry unit busy [%]", "geom_utilisation", "{:.1%}"),
+    ("mean threads occupied", "mean_threads_occupied", "{:.1f}"),
+    ("host seconds", "host_s", "{:.2f}"),
+    ("simulated rays / host s", "sim_rays_per_host_s", "{:,.0f}"),
+    ("simulated cycles / host s", "sim_cycles_per_host_s", "{:,.0f}"),
+)
+
+
+def format_column(rec: dict) -> str:
+    """The figures as a two-column text table (``-`` where a figure does not apply)."""
+    lines = []
+    for label, key, fmt in ROWS:
+        v = rec.get(key)
+        lines.append(f"{label:30} {'-' if v is None else fmt.format(v)}")
+    idle = rec.get("trav_idle") or {}
+    if idle:
+        lines.append(f"{'traversal idle: mem/no rays/other':30} "
+                     + " / ".join(f"{(idle[k] or 0):.1%}" for k in ("mem", "norays", "other")))
+    return "\n".join(lines)

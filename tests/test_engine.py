@@ -1,0 +1,241 @@
+"""The cycle-level engine against independent references: the functional kernels' hits, a plain
+LRU model on recorded request traces, and timings worked out by hand from the spec's latencies."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rtecl import layouts as L
+from rtecl.accel import build
+from rtecl.camera import camera_for
+from rtecl.engine import EngineConfig, simulate
+from rtecl.engine.frame import ConservationError, run_frame
+from rtecl.engine.lru_reference import replay
+from rtecl.engine.machine import Engine, EngineStackOverflow
+from rtecl.host.ao import AOParams
+from rtecl.host.shaders import SHADERS, queue_records
+from rtecl.procedural import BUILTIN_SCENES
+from rtecl.render import render_ao
+from rtecl.scene import Scene
+from rtecl.trace import Tracer
+
+import raygen
+
+
+class RayList:
+    """A shader that submits a fixed list of rays once and spawns nothing."""
+
+    name = "rays"
+
+    def __init__(self, rays, any_hit):
+        self.records = queue_records(rays, np.arange(len(rays), dtype=np.uint32), any_hit=False)
+        self.records["flags"] = np.where(any_hit, L.QUEUE_RAY_ANY_HIT, 0)
+        self.n_pixels = self.id_count = len(rays)
+        self.results = np.empty(len(rays), L.RESULT)
+
+    def begin(self, pixels):
+        return self.records[pixels]
+
+    def shade(self, results):
+        self.results[results["id"]] = results
+        return self.records[:0], np.zeros(0, np.int64)
+
+    def image(self):
+        return np.zeros(self.n_pixels, np.float32)
+
+
+def engine_trace(engine, rays, any_hit):
+    sh = RayList(rays, np.broadcast_to(any_hit, len(rays)))
+    frame = run_frame(engine, sh)
+    return sh.results, frame
+
+
+def random_rays(scene, n, seed, tmax=np.inf):
+    lo, hi = scene.bounds
+    return raygen.random_rays(n, lo, hi, np.random.default_rng(seed), tmax)
+
+
+@pytest.mark.parametrize("accel", ["bkd", "nbvh", "cbvh"])
+def test_hits_equal_functional_kernels(rt, accel):
+    sc = BUILTIN_SCENES["room"](0.02)
+    img = build(sc, accel)
+    rays = random_rays(sc, 3000, 1)
+    rays[::4, 7] = 0.5  # some short rays
+    any_hit = np.zeros(len(rays), bool)
+    any_hit[1::3] = True
+    res, _ = engine_trace(Engine(img, rt), rays, any_hit)
+    closest = Tracer(img, rt).trace(rays)
+    occl = Tracer(img, rt).trace(rays, any_hit=True)
+    c = ~any_hit
+    np.testing.assert_array_equal(res["hit"]["t"][c], closest.t[c])
+    np.testing.assert_array_equal(res["hit"]["prim"][c], closest.prim[c])
+    np.testing.assert_array_equal(res["hit"]["u"][c], closest.u[c])
+    np.testing.assert_array_equal(res["hit"]["v"][c], closest.v[c])
+    # An occlusion ray may report any triangle it hits first: compare hit or miss only.
+    np.testing.assert_array_equal(res["hit"]["prim"][any_hit] >= 0, occl.hit[any_hit])
+    assert (closest.prim[c] >= 0).mean() > 0.5
+
+
+def _trace_config(**kw):
+    return EngineConfig(**kw)
+
+
+@pytest.mark.parametrize("kw", [
+    dict(),
+    dict(l1_node_kb=1, l1_vertex_kb=1, l1_node_ways=1, l1_vertex_ways=2),
+    dict(l1_node_kb=2, l1_vertex_kb=4, l1_node_line=32, l1_vertex_line=64, l1_node_ways=8, l2=True,
+         l2_kb=16, l2_ways=2, l2_line=128),
+    dict(l1_node_kb=4, l1_vertex_kb=2, l1_node_line=64, l1_vertex_ways=1, l2=True, l2_kb=8),
+])
+def test_caches_match_plain_lru_on_recorded_traces(rt, kw):
+    sc = BUILTIN_SCENES["room"](0.02)
+    img = build(sc, "bkd")
+    cfg = EngineConfig(**kw)
+    eng = Engine(img, rt, cfg, trace_capacity=1 << 21)
+    rays = random_rays(sc, 2000, 2, tmax=2.0)
+    _, frame = engine_trace(eng, rays, False)
+    trace = eng.trace()
+    c = frame.counters
+    assert len(trace) == c["l1_node_access"] + c["l1_vertex_access"] + c["l2_node_access"] + c["l2_vertex_access"]
+    assert len(trace) < (1 << 21)
+    for cache_id, name in ((0, "l1_node"), (1, "l1_vertex")):
+        sets, ways, line = cfg.cache_geometry(name)
+        hits, misses = replay(trace[trace[:, 0] == cache_id, 1], sets, ways, line)
+        assert c[f"{name}_hit"] + c[f"{name}_merged"] == hits
+        assert c[f"{name}_miss"] == misses > 0
+    if cfg.l2:
+        sets, ways, line = cfg.cache_geometry("l2")
+        hits, misses = replay(trace[trace[:, 0] == 2, 1], sets, ways, line)
+        assert c["l2_node_hit"] + c["l2_node_merged"] + c["l2_vertex_hit"] + c["l2_vertex_merged"] == hits
+        assert c["l2_node_miss"] + c["l2_vertex_miss"] == misses == c["mem_lines"]
+    else:
+        assert c["mem_lines"] == c["l1_node_miss"] + c["l1_vertex_miss"]
+
+
+def _two_triangles():
+    # A at x in [0, 1], B at x in [3, 4], both in the plane z = 0: the B-KD root splits along x
+    # and each child is one leaf.
+    a = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    b = [[3, 0, 0], [4, 0, 0], [3, 1, 0]]
+    return Scene("two", "test", np.array([a, b], np.float32), np.array([0, 1], np.int32), 2, 0)
+
+
+def _down(x):
+    return np.array([[x, 0.25, 1.0, 0.0, 0.0, 0.0, -1.0, np.inf]], np.float32)
+
+
+@pytest.mark.parametrize("l2", [False, True])
+def test_cycle_counts_worked_out_by_hand(rt, l2):
+    sc = _two_triangles()
+    img = build(sc, "bkd")
+    assert len(img.nodes) == 1 and list(img.triangles["prim"]) == [0, 1]
+    cfg = EngineConfig(l2=l2)
+    eng = Engine(img, rt, cfg)
+    lat, trav, geom = cfg.mem_latency + (cfg.l2_latency if l2 else 0), cfg.trav_latency, cfg.geom_latency
+    # Cold: the root's two 16 B lines miss (the thread waits, then re-issues), 14 cycles of
+    # traversal, the leaf's three vertices miss, 36 cycles of geometry, then the pop of an empty
+    # stack frees the thread and its result is written.
+    res, f = engine_trace(eng, _down(0.25), False)
+    assert res["hit"]["prim"][0] == 0 and res["cycle"][0] == lat + trav + lat + geom
+    assert f.counters["latency_sum"] == lat + trav + lat + geom
+    # Warm: the same path again hits everywhere. The ray arrives in the cycle in which the last
+    # ray's final pop used the traversal unit, so it issues one cycle later.
+    t0 = eng.now
+    res, _ = engine_trace(eng, _down(0.5), False)
+    assert res["hit"]["prim"][0] == 0 and res["cycle"][0] - t0 == 1 + trav + geom
+    # Triangle B: root lines hit; its first vertex shares a 64 B L2 line with A's record (an L2
+    # hit), the other two are in the next L2 line (a miss to memory); without L2 all miss.
+    t0 = eng.now
+    res, _ = engine_trace(eng, _down(3.25), False)
+    assert res["hit"]["prim"][0] == 1
+    assert res["cycle"][0] - t0 == 1 + trav + (cfg.l2_latency + cfg.mem_latency if l2 else cfg.mem_latency) + geom
+
+
+def test_workload_that_fits_in_l1_hits_nearly_always(rt):
+    sc = BUILTIN_SCENES["tiny"]()
+    img = build(sc, "bkd")
+    assert img.nbytes < 16 * 1024
+    eng = Engine(img, rt)
+    rays = random_rays(sc, 20000, 3)
+    _, f = engine_trace(eng, rays, False)
+    c = f.counters
+    cold = img.nbytes // 16 + 1  # at most one miss per line of the image
+    assert c["l1_node_miss"] + c["l1_vertex_miss"] <= cold
+    assert c["l1_node_hit"] / c["l1_node_access"] > 0.99
+    assert c["l1_vertex_hit"] / c["l1_vertex_access"] > 0.97
+
+
+def _frame(rt, scene, shader, l2=False, seed=0, **cfg):
+    cam = dataclasses.replace(camera_for(scene), width=24, height=16)
+    img = build(scene, "bkd")
+    ao = AOParams(spp=4, seed=seed)
+    return simulate(scene, img, rt, cam, ao, EngineConfig(l2=l2, **cfg), shader=shader), cam, img, ao
+
+
+@pytest.mark.parametrize("shader", ["tail", "continuation"])
+def test_shaders_give_the_render_image_and_account_for_every_ray(rt, shader):
+    sc = BUILTIN_SCENES["room"](0.02)
+    run, cam, img, ao = _frame(rt, sc, shader)
+    ref = render_ao(sc, Tracer(img, rt), cam, ao)
+    np.testing.assert_array_equal(run.image, ref.image)
+    rec = run.record
+    assert rec["rays"] == ref.primary_rays + ref.ao_rays == rec["counters"]["rays_submitted"]
+    c = rec["counters"]
+    # Every thread-cycle is accounted for, once.
+    tc = sum(v for k, v in c.items() if k.startswith("tc_"))
+    assert tc == rec["config"]["threads"] * rec["cycles"]
+    assert c["geom_busy_cycles"] + sum(c[f"geom_idle_{k}"] for k in ("mem", "norays", "other")) == rec["cycles"]
+
+
+def test_continuation_in_flight_and_batches_keep_the_image(rt):
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=20, height=10)
+    img = build(sc, "bkd")
+    ao = AOParams(spp=5)
+    base = simulate(sc, img, rt, cam, ao, EngineConfig(), shader="continuation")
+    more = simulate(sc, img, rt, cam, ao, EngineConfig(), shader="continuation", in_flight=3, batch=37)
+    np.testing.assert_array_equal(base.image, more.image)
+    assert more.record["rays"] == base.record["rays"]
+
+
+def test_deterministic(rt):
+    sc = BUILTIN_SCENES["room"](0.02)
+    a, *_ = _frame(rt, sc, "tail", l2=True)
+    b, *_ = _frame(rt, sc, "tail", l2=True)
+    assert a.record["counters"] == b.record["counters"]
+    np.testing.assert_array_equal(a.image, b.image)
+    c, *_ = _frame(rt, sc, "tail", l2=True, seed=1)
+    assert c.record["counters"] != a.record["counters"]
+
+
+def test_launch_length_barely_matters(rt):
+    sc = BUILTIN_SCENES["room"](0.02)
+    short, *_ = _frame(rt, sc, "tail", launch_cycles=5_000)
+    long, *_ = _frame(rt, sc, "tail", launch_cycles=1_000_000)
+    for key in ("cycles", "l1_hit_nodes", "l1_hit_vertices", "throughput_mrays", "latency_cycles"):
+        assert short.record[key] == pytest.approx(long.record[key], rel=0.01), key
+    assert short.record["counters"]["launches"] > long.record["counters"]["launches"]
+
+
+def test_stack_overflow_names_the_ray_and_depth_unless_spilled(rt):
+    sc = BUILTIN_SCENES["room"](0.02)
+    img = build(sc, "bkd")
+    rays = random_rays(sc, 200, 4)
+    with pytest.raises(EngineStackOverflow, match=r"ray \d+: engine stack overflow \(2 entries; the BKD tree is \d+ levels deep\)"):
+        engine_trace(Engine(img, rt, EngineConfig(stack_entries=2)), rays, False)
+    res, f = engine_trace(Engine(img, rt, EngineConfig(stack_entries=2, stack_spill=True)), rays, False)
+    assert f.counters["stack_spill_bytes"] > 0
+    np.testing.assert_array_equal(res["hit"]["prim"], Tracer(img, rt).trace(rays).prim)
+
+
+def test_lost_rays_fail_loudly(rt):
+    sc = BUILTIN_SCENES["tiny"]()
+    sh = RayList(random_rays(sc, 10, 5), np.zeros(10, bool))
+    sh.shade = lambda results: (sh.records[:1], results["cycle"][:1])  # ray 0 again: a duplicate
+    with pytest.raises(ConservationError, match="submitted twice"):
+        run_frame(Engine(build(sc, "bkd"), rt), sh)
+
+
+def test_shader_names():
+    assert set(SHADERS) == {"tail", "continuation"}
