@@ -13,7 +13,7 @@
  *
  * Build-time parameters (-D, from rtecl.engine.config): ACCEL, THREADS, STACK_ENTRIES,
  * STACK_CAP (entries per thread in the stack buffer), STACK_SPILL, TRAV_LAT, GEOM_LAT,
- * GEOM_CYCLES, IO_LAT, MEM_LAT, L1N_SETS/WAYS/SHIFT, L1V_SETS/WAYS/SHIFT, L2, L2_SETS/WAYS/SHIFT,
+ * GEOM_CYCLES, GEOM_CYCLES_PER_RAY, GEOM_SKIP_MASKED, IO_LAT, MEM_LAT, L1N_SETS/WAYS/SHIFT, L1V_SETS/WAYS/SHIFT, L2, L2_SETS/WAYS/SHIFT,
  * L2_LAT, TRACE, and the counter indices C_* of rtecl.engine.counters. */
 #define PACKET 4
 #define STACK_SPACE __global
@@ -211,9 +211,9 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, __global Stack
     return overflow;
 }
 
-/* One triangle of the thread's leaf for all 4 rays. Returns 1 if the unit was occupied
- * (GEOM_CYCLES), 0 after a miss (only the issue cycle was used). */
-inline int geom_pass(const Machine *m, __global EngineThread *th, ulong now)
+/* One triangle of the thread's leaf for all 4 rays. Returns the cycles the unit is occupied:
+ * GEOM_CYCLES (or 2 per active ray with GEOM_SKIP_MASKED), 1 after a miss (the issue cycle). */
+inline uint geom_pass(const Machine *m, __global EngineThread *th, ulong now)
 {
     __global ulong *cnt = m->cnt;
     cnt[C_TC_GEOM_WAIT] += now - th->ready;
@@ -227,12 +227,18 @@ inline int geom_pass(const Machine *m, __global EngineThread *th, ulong now)
             th->ready = r;
             cnt[C_TC_GEOM_MEM] += r - now;
             cnt[C_GEOM_IDLE_MEM]++;
-            return 0;
+            return 1u;
         }
     }
     th->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     cnt[C_GEOM_PASSES]++;
-    cnt[C_GEOM_BUSY_CYCLES] += GEOM_CYCLES;
+    uint busy = GEOM_CYCLES;
+#if GEOM_SKIP_MASKED
+    busy = 0u;
+    for (int i = 0; i < 4; ++i) busy += th->near[i] <= th->far[i] ? GEOM_CYCLES_PER_RAY : 0u;
+    busy = max(busy, 1u);
+#endif
+    cnt[C_GEOM_BUSY_CYCLES] += busy;
     __global const Triangle *tri = image_triangles(m->image) + index;
     for (int i = 0; i < 4; ++i) {
         if (!(th->near[i] <= th->far[i])) continue;
@@ -248,7 +254,7 @@ inline int geom_pass(const Machine *m, __global EngineThread *th, ulong now)
     }
     th->ready = now + GEOM_LAT;
     cnt[C_TC_GEOM_PIPE] += GEOM_LAT;
-    if (++th->leaf_k < count) return 1;  /* the leaf's next triangle */
+    if (++th->leaf_k < count) return busy;  /* the leaf's next triangle */
     th->leaf_k = 0;
     int all_done = 1;
     for (int i = 0; i < 4; ++i) {
@@ -263,7 +269,7 @@ inline int geom_pass(const Machine *m, __global EngineThread *th, ulong now)
         th->unit = THREAD_TRAV;
         th->flags |= TF_POP;
     }
-    return 1;
+    return busy;
 }
 
 /* The IO unit loads up to 4 rays from the head of the queue into an idle thread. */
@@ -431,7 +437,7 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         if (tg <= now) {
             const int i = (int)(heap_pop(h_geom, &n_geom) & TMASK);
             const uint was = threads[i].flags & TF_MEMWAIT;
-            S.geom_free = now + (geom_pass(&m, threads + i, now) ? GEOM_CYCLES : 1);
+            S.geom_free = now + geom_pass(&m, threads + i, now);
             n_mem += (threads[i].flags & TF_MEMWAIT) ? !was : -(int)(was != 0);
             REQUEUE(i);
         }

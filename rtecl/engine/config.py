@@ -50,6 +50,9 @@ class EngineConfig:
     geom_latency: int = _field(36, "cycles", "geometry unit latency (spec: 36)")
     geom_cycles_per_ray: int = _field(2, "cycles", "pipeline stages a ray occupies in the geometry "
                                       "unit, so a 4-ray thread takes 8 cycles (spec: 2)")
+    geom_skip_masked: bool = _field(False, "flag", "masked rays (empty interval) skip their stages, "
+                                    "so a thread takes 2 cycles per active ray (spec: a thread "
+                                    "takes 8 cycles, so off)")
     l1_node_kb: int = _field(32, "kB", "L1 node cache size (spec: 32 kB)")
     l1_node_ways: int = _field(4, "ways", "L1 node cache associativity (spec: 4)")
     l1_node_line: int = _field(16, "bytes", "L1 node cache line size (spec: 16 B, one node)")

@@ -76,6 +76,7 @@ class Engine:
             "STACK_ENTRIES": cfg.stack_entries, "STACK_CAP": self.stack_cap,
             "STACK_SPILL": int(cfg.stack_spill), "TRAV_LAT": cfg.trav_latency,
             "GEOM_LAT": cfg.geom_latency, "GEOM_CYCLES": cfg.geom_cycles_per_ray * L.ENGINE_PACKET,
+            "GEOM_CYCLES_PER_RAY": cfg.geom_cycles_per_ray, "GEOM_SKIP_MASKED": int(cfg.geom_skip_masked),
             "IO_LAT": cfg.io_latency, "MEM_LAT": cfg.mem_latency, "L2": int(cfg.l2),
             "L2_LAT": cfg.l2_latency, "TRACE": int(trace),
             "TBITS": max(1, (cfg.threads - 1).bit_length()),  # bits of a thread index
