@@ -1,12 +1,14 @@
-"""The engine on Conference beside SPEC §6's published figures, and the simulator's own speed.
+"""The engine on Conference beside SPEC §6's published figures, the spec's claims checked, and
+the simulator's own speed.
 
     python benchmarks/simulate.py [--scenes conference,room] [--width 512] [--spp 16] [--json F]
 
 For each scene (default: conference from RTECL_SCENES when present, and the built-in default):
-both shader models x L2 off/on on the B-KD tree without treelets, one table per scene; for
-Conference the published figures stand beside ours with the difference. Then the simulator's
-speed (simulated rays and cycles per host second) and a check that the launch length does not
-move the statistics: the first configuration again with launches 10x shorter.
+both shader models x L2 off/on on the B-KD tree, without treelets (Table 1) and with treelets
+and the lazy scheduler (Table 2); for Conference the published figures stand beside ours with
+the difference. Then each of SPEC §6's claims, as holds / does not hold with its figures; the
+simulator's speed (simulated rays and cycles per host second, treelets against none); and a
+check that the launch length does not move the statistics (launches 10x shorter).
 """
 
 from __future__ import annotations
@@ -23,6 +25,27 @@ from rtecl.engine import EngineConfig, simulate
 from rtecl.host.ao import AOParams
 
 CONFIGS = [("continuation", False), ("continuation", True), ("tail", False), ("tail", True)]
+
+#: SPEC §6, Conference with treelets: (shader, l2) -> figures.
+PUBLISHED_TREELETS = {
+    ("continuation", False): dict(l1_hit_vertices=83, l1_hit_nodes=70, l1_bw_vertices_gbs=9.3,
+                                  l1_bw_nodes_gbs=6.5, ray_bw_gbs=1.3, mem_bw_gbs=5.5,
+                                  latency_cycles=2.8e6, queue_switches=104718, avg_queue_size=87,
+                                  throughput_mrays=67.2),
+    ("continuation", True): dict(l1_hit_vertices=86, l1_hit_nodes=73, l1_bw_vertices_gbs=14.0,
+                                 l1_bw_nodes_gbs=9.8, l2_hit_vertices=79, l2_hit_nodes=62,
+                                 l2_bw_vertices_gbs=2.0, l2_bw_nodes_gbs=2.7, ray_bw_gbs=1.3,
+                                 mem_bw_gbs=7.1, latency_cycles=2.2e6, queue_switches=103067,
+                                 avg_queue_size=88, throughput_mrays=101.2),
+    ("tail", False): dict(l1_hit_vertices=96.2, l1_hit_nodes=92.3, l1_bw_vertices_gbs=14.0,
+                          l1_bw_nodes_gbs=9.8, ray_bw_gbs=1.2, mem_bw_gbs=2.5, latency_cycles=15.8e6,
+                          queue_switches=13220, avg_queue_size=659, throughput_mrays=103.6),
+    ("tail", True): dict(l1_hit_vertices=97, l1_hit_nodes=93, l1_bw_vertices_gbs=15.4,
+                         l1_bw_nodes_gbs=10.7, l2_hit_vertices=73, l2_hit_nodes=61,
+                         l2_bw_vertices_gbs=0.4, l2_bw_nodes_gbs=0.7, ray_bw_gbs=1.2, mem_bw_gbs=2.8,
+                         latency_cycles=15.4e6, queue_switches=13176, avg_queue_size=661,
+                         throughput_mrays=112.8),
+}
 
 #: SPEC §6, Conference without treelets: (shader, l2) -> figures.
 PUBLISHED = {
@@ -48,7 +71,8 @@ ROWS = [
     ("L2 hit vertices %", "l2_hit_vertices", "{:.1f}"), ("L2 hit nodes %", "l2_hit_nodes", "{:.1f}"),
     ("L2 bw vertices GB/s", "l2_bw_vertices_gbs", "{:.1f}"), ("L2 bw nodes GB/s", "l2_bw_nodes_gbs", "{:.1f}"),
     ("ray bw GB/s", "ray_bw_gbs", "{:.2f}"), ("memory bw GB/s", "mem_bw_gbs", "{:.1f}"),
-    ("latency Mcycles", "latency_cycles", "{:.2f}"), ("throughput Mrays/s", "throughput_mrays", "{:.1f}"),
+    ("latency Mcycles", "latency_cycles", "{:.2f}"), ("queue switches", "queue_switches", "{:.0f}"),
+    ("avg. queue size", "avg_queue_size", "{:.0f}"), ("throughput Mrays/s", "throughput_mrays", "{:.1f}"),
     ("trav unit busy %", "trav_utilisation", "{:.1f}"), ("geom unit busy %", "geom_utilisation", "{:.1f}"),
     ("threads occupied", "mean_threads_occupied", "{:.1f}"),
     ("host s", "host_s", "{:.1f}"), ("sim krays/host s", "sim_rays_per_host_s", "{:.0f}"),
@@ -65,7 +89,8 @@ def cell(rec, key, fmt, published=None):
     s = fmt.format(v * SCALE.get(key, 1))
     if published and key in published:
         p = published[key] * SCALE.get(key, 1)
-        s += f" / {fmt.format(p)} ({(v * SCALE.get(key, 1) - p):+.1f})"
+        d = v * SCALE.get(key, 1) - p
+        s += f" / {fmt.format(p)} ({d:+.0f})" if abs(d) >= 1000 else f" / {fmt.format(p)} ({d:+.1f})"
     return s
 
 
@@ -77,6 +102,62 @@ def table(name, recs, published):
     for label, key, fmt in ROWS:
         cells = [cell(r, key, fmt, published.get(c) if published else None) for c, r in zip(CONFIGS, recs)]
         print(f"{label:22}" + "".join(f"{x:>{width}}" for x in cells))
+
+
+def check_claims(by):
+    """SPEC §6's claims on one scene's eight runs ``by[(shader, l2, treelets)]``: lines to print."""
+    out = []
+
+    def say(ok, claim, figures):
+        out.append(f"  {'holds        ' if ok else 'does not hold'}  {claim}: {figures}")
+
+    r = {k: v["throughput_mrays"] for k, v in by.items()}
+    ups = {sh: r[(sh, True, False)] / r[(sh, False, False)] for sh in ("tail", "continuation")}
+    say(all(1.3 <= u <= 2.3 for u in ups.values()), "the L2 speeds the scene up 1.3-2.3x without treelets",
+        ", ".join(f"{sh} {u:.2f}x" for sh, u in ups.items()))
+    rows = []
+    ok = True
+    for l2 in (False, True):
+        for tl in (False, True):
+            t, c = by[("tail", l2, tl)], by[("continuation", l2, tl)]
+            fast = t["throughput_mrays"] >= 0.95 * c["throughput_mrays"]
+            hits = t["l1_hit_vertices"] > c["l1_hit_vertices"] and t["l1_hit_nodes"] > c["l1_hit_nodes"]
+            ok &= fast and hits
+            rows.append(f"L2 {'on' if l2 else 'off'} treelets {'on' if tl else 'off'}: "
+                        f"{t['throughput_mrays']:.1f} vs {c['throughput_mrays']:.1f} Mrays/s, L1 "
+                        f"{t['l1_hit_vertices']:.0f}/{t['l1_hit_nodes']:.0f} vs "
+                        f"{c['l1_hit_vertices']:.0f}/{c['l1_hit_nodes']:.0f}%")
+    say(ok, "tail is about as fast as continuations or faster, with higher L1 hit rates", "; ".join(rows))
+    rows, ok_hits, ok_mem, growth = [], True, True, []
+    for sh in ("tail", "continuation"):
+        for l2 in (False, True):
+            a, b = by[(sh, l2, False)], by[(sh, l2, True)]
+            ca, cb = a["counters"], b["counters"]
+            mem = lambda c: c["mem_line_bytes"] + c["ray_bytes_read"] + c["result_bytes_written"] + c["treelet_ray_bytes"]
+            ray = lambda c: c["ray_bytes_read"] + c["result_bytes_written"] + c["treelet_ray_bytes"]
+            ok_hits &= b["l1_hit_vertices"] > a["l1_hit_vertices"] and b["l1_hit_nodes"] > a["l1_hit_nodes"]
+            ok_mem &= mem(cb) < mem(ca)
+            growth.append(ray(cb) / ray(ca))
+            rows.append(f"{sh} L2 {'on' if l2 else 'off'}: L1 {a['l1_hit_vertices']:.0f}/{a['l1_hit_nodes']:.0f} -> "
+                        f"{b['l1_hit_vertices']:.0f}/{b['l1_hit_nodes']:.0f}%, memory {mem(ca) / 2**20:.1f} -> "
+                        f"{mem(cb) / 2**20:.1f} MiB, ray traffic x{growth[-1]:.1f}")
+    say(ok_hits, "treelets raise L1 hit rates", "; ".join(r.split(", memory")[0] for r in rows))
+    say(ok_mem, "treelets cut total memory traffic", "; ".join(r.split(": ")[0] + ": " + r.split(", ")[1] for r in rows))
+    say(all(5 <= g <= 20 for g in growth), "ray traffic grows about tenfold with treelets",
+        ", ".join(f"x{g:.1f}" for g in growth))
+    rows, ok = [], True
+    for l2 in (False, True):
+        t, c = by[("tail", l2, True)], by[("continuation", l2, True)]
+        fewer = c["queue_switches"] / max(t["queue_switches"], 1)
+        larger = t["avg_queue_size"] / max(c["avg_queue_size"], 1e-9)
+        ok &= 5 <= fewer <= 20 and 5 <= larger <= 20
+        rows.append(f"L2 {'on' if l2 else 'off'}: {t['queue_switches']:,} vs {c['queue_switches']:,} switches "
+                    f"({fewer:.1f}x fewer), queues {t['avg_queue_size']:.0f} vs {c['avg_queue_size']:.0f} ({larger:.1f}x larger)")
+    say(ok, "with treelets tail makes about 10x fewer and 10x larger queue switches", "; ".join(rows))
+    lat = [v["latency_cycles"] for v in by.values()]
+    say(min(lat) >= 1e6, "per-ray latency is millions of cycles",
+        f"{min(lat) / 1e6:.2f} to {max(lat) / 1e6:.2f} Mcycles")
+    return out
 
 
 def main():
@@ -98,25 +179,36 @@ def main():
         cam = dataclasses.replace(camera_for(sc), width=args.width, height=args.height or args.width)
         img = build(sc, "bkd", progress=True)
         print(f"{sc.name}: {sc.triangle_count:,} triangles, {cam.width}x{cam.height}x{args.spp}, "
-              f"B-KD tree, no treelets, on {rt.name}", flush=True)
-        recs = []
-        for shader, l2 in CONFIGS:
-            run = simulate(sc, img, rt, cam, ao, EngineConfig(l2=l2), shader=shader, progress=True)
-            recs.append(run.record)
-            print(f"  {shader:12} L2 {'on ' if l2 else 'off'}: {run.record['throughput_mrays']:.1f} Mrays/s, "
-                  f"{run.record['host_s']:.1f} host s", flush=True)
-        table(sc.name, recs, PUBLISHED if sc.name == "conference" else None)
-        everything += recs
+              f"B-KD tree, on {rt.name}", flush=True)
+        by = {}
+        for treelets in (False, True):
+            for shader, l2 in CONFIGS:
+                run = simulate(sc, img, rt, cam, ao, EngineConfig(l2=l2, treelets=treelets),
+                               shader=shader, progress=True)
+                by[(shader, l2, treelets)] = run.record
+                print(f"  {shader:12} L2 {'on ' if l2 else 'off'} treelets {'on ' if treelets else 'off'}: "
+                      f"{run.record['throughput_mrays']:.1f} Mrays/s, {run.record['host_s']:.1f} host s", flush=True)
+        conf = sc.name == "conference"
+        table(f"{sc.name}, Table 1: no treelets", [by[c + (False,)] for c in CONFIGS], PUBLISHED if conf else None)
+        table(f"{sc.name}, Table 2: treelets, lazy scheduler", [by[c + (True,)] for c in CONFIGS],
+              PUBLISHED_TREELETS if conf else None)
+        print(f"\n{sc.name}: SPEC §6's claims")
+        print("\n".join(check_claims(by)))
+        host = {tl: sum(by[c + (tl,)]["host_s"] for c in CONFIGS) for tl in (False, True)}
+        print(f"\nhost time with treelets / without: {host[True]:.1f} / {host[False]:.1f} s = "
+              f"{host[True] / host[False]:.2f}x (limit 2x)")
+        everything += list(by.values())
         if name == names[0]:
             base = EngineConfig(l2=CONFIGS[0][1])
             short = dataclasses.replace(base, launch_cycles=base.launch_cycles // 10)
             rec = simulate(sc, img, rt, cam, ao, short, shader=CONFIGS[0][0]).record
+            ref = by[CONFIGS[0] + (False,)]
             print(f"\nlaunch length {short.launch_cycles:,} instead of {base.launch_cycles:,} cycles "
                   f"({CONFIGS[0][0]}, L2 {'on' if CONFIGS[0][1] else 'off'}):")
             worst = 0.0
             for key in ("cycles", "throughput_mrays", "l1_hit_vertices", "l1_hit_nodes", "mem_bw_gbs",
                         "latency_cycles"):
-                a, b = recs[0][key], rec[key]
+                a, b = ref[key], rec[key]
                 rel = abs(b - a) / abs(a) if a else 0.0
                 worst = max(worst, rel)
                 print(f"  {key:18} {a:14.4g} {b:14.4g}  {rel:.3%}")

@@ -14,7 +14,8 @@
  * Build-time parameters (-D, from rtecl.engine.config): ACCEL, THREADS, STACK_ENTRIES,
  * STACK_CAP (entries per thread in the stack buffer), STACK_SPILL, TRAV_LAT, GEOM_LAT,
  * GEOM_CYCLES, GEOM_CYCLES_PER_RAY, GEOM_SKIP_MASKED, IO_LAT, MEM_LAT, L1N_SETS/WAYS/SHIFT, L1V_SETS/WAYS/SHIFT, L2, L2_SETS/WAYS/SHIFT,
- * L2_LAT, TRACE, and the counter indices C_* of rtecl.engine.counters. */
+ * L2_LAT, TRACE, TBITS, TREELETS (with SEG_P, RAY_STACK, POOL_CAP), and the counter indices C_*
+ * of rtecl.engine.counters. */
 #define PACKET 4
 #define STACK_SPACE __global
 #include "engine_layouts.h"
@@ -43,6 +44,16 @@ typedef struct {
     __global uint2 *trace;
     __global uint *trace_count;
     uint trace_cap;
+    /* Treelets (TREELETS=1; 1-element placeholders otherwise): first node of each treelet,
+     * the queues, the scheduler's tournament tree, the pool of queued rays and their stacks,
+     * and the threads' per-ray stacks. */
+    __global const uint *starts;
+    __global TreeletQueue *tq;
+    __global ulong *seg;
+    __global TreeletRay *pool;
+    __global TreeletEntry *pool_stack;
+    __global TreeletEntry *pstacks;
+    __global StackEntry *stacks;
 } Machine;
 
 inline void record(const Machine *m, uint cache, uint addr)
@@ -142,9 +153,29 @@ inline ulong fetch_triangle(const Machine *m, uint index, ulong now)
     return ready;
 }
 
-/* Returns 0, or 1 when a push overflowed the stack (the launch stops with the error). */
-inline int trav_pass(const Machine *m, __global EngineThread *th, __global StackEntry *stack,
-                     ulong now)
+#if TREELETS
+inline int outside(uint ref, uint lo, uint hi)
+{
+    return REF_KIND(ref) == REF_INNER && (REF_INDEX(ref) < lo || REF_INDEX(ref) >= hi);
+}
+
+/* Each ray active in [near, far] keeps the subtree `ref` on its own stack; 1 on overflow. */
+inline int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
+                 const float near[4], const float far[4])
+{
+    for (int i = 0; i < 4; ++i) {
+        if (!(near[i] <= far[i])) continue;
+        if (th->psp[i] >= RAY_STACK) return 1;
+        m->pstacks[(tid * 4 + i) * RAY_STACK + th->psp[i]++] = (TreeletEntry){ref, near[i], far[i]};
+    }
+    return 0;
+}
+#endif
+
+/* Returns 0, 1 when a push overflowed the thread's stack, 2 when a ray's own stack overflowed
+ * (treelets); the launch then stops with the error. */
+inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
+                     __global StackEntry *stack, ulong now)
 {
     __global ulong *cnt = m->cnt;
     cnt[C_TC_TRAV_WAIT] += now - th->ready;
@@ -192,7 +223,30 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, __global Stack
     th->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     StackEntry pushed;
     const int action = accel_step(m->image, p, &ref, near, far, &pushed);
-    if (action == STEP_PUSH) {
+    int push = action == STEP_PUSH, go = action != STEP_POP;
+#if TREELETS
+    /* A child in another treelet is not entered: every ray it concerns keeps it on its own
+     * stack and resumes it from that treelet's queue. The farther child is kept first, so
+     * that the nearer one is resumed first. */
+    const uint lo = m->starts[th->treelet], hi = m->starts[th->treelet + 1];
+#if ACCEL == 2
+    /* Node-BVH siblings stay together (a treelet root is a pair): one entry for the pair, its
+     * first node; both children carry the parent's interval. */
+    if (push && outside(pushed.ref, lo, hi)) {
+        if (defer(m, th, tid, min(ref, pushed.ref), near, far)) return 2;
+        push = go = 0;
+    }
+#endif
+    if (push && outside(pushed.ref, lo, hi)) {
+        if (defer(m, th, tid, pushed.ref, pushed.near, pushed.far)) return 2;
+        push = 0;
+    }
+    if (go && outside(ref, lo, hi)) {
+        if (defer(m, th, tid, ref, near, far)) return 2;
+        go = 0;
+    }
+#endif
+    if (push) {
         if (sp >= STACK_CAP || (!STACK_SPILL && sp >= STACK_ENTRIES)) {
             overflow = 1;
         } else {
@@ -201,8 +255,8 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, __global Stack
             cnt[C_MAX_STACK_DEPTH] = max(cnt[C_MAX_STACK_DEPTH], (ulong)sp);
         }
     }
-    if (action == STEP_POP) th->flags |= TF_POP;
-    th->unit = (action != STEP_POP && REF_KIND(ref) != REF_INNER) ? THREAD_GEOM : THREAD_TRAV;
+    if (!go) th->flags |= TF_POP;
+    th->unit = (go && REF_KIND(ref) != REF_INNER) ? THREAD_GEOM : THREAD_TRAV;
     th->ready = now + TRAV_LAT;
     cnt[C_TC_TRAV_PIPE] += TRAV_LAT;
     th->ref = ref;
@@ -285,6 +339,8 @@ inline void load_thread(const Machine *m, __global EngineThread *th, __global co
         const int real = i < n;
         const QueueRay q = queue[(S->q_head + (real ? i : 0u)) % S->q_cap];
         p[i] = ray_prepare(q.ray);
+        th->ray[i] = q.ray;
+        th->psp[i] = 0u;
         th->id[i] = real ? q.id : 0u;
         th->rflags[i] = real ? q.flags : 0u;
         th->tmin[i] = q.ray.tmin;
@@ -305,10 +361,162 @@ inline void load_thread(const Machine *m, __global EngineThread *th, __global co
     th->leaf_k = 0u;
     th->flags = 0u;
     th->nrays = n;
+    th->treelet = 0u;
     th->ready = now + IO_LAT;
     th->unit = !packet_active(near, far) ? THREAD_DONE
              : REF_KIND(ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;
 }
+
+#if TREELETS
+/* The lazy scheduler's tournament: leaf t holds size << 32 | ~t, so the root is the largest
+ * queue, ties to the lowest treelet (host/scheduler.py LazyScheduler is the reference). */
+inline void seg_set(__global ulong *seg, uint t, uint size)
+{
+    uint i = SEG_P + t;
+    seg[i] = ((ulong)size << 32) | (ulong)(0xFFFFFFFFu - t);
+    for (i >>= 1; i >= 1u; i >>= 1) seg[i] = max(seg[2 * i], seg[2 * i + 1]);
+}
+
+inline uint treelet_of(const Machine *m, uint n_treelets, uint node)
+{
+    uint lo = 0, hi = n_treelets;
+    while (hi - lo > 1u) {
+        const uint mid = (lo + hi) / 2u;
+        if (m->starts[mid] <= node) lo = mid; else hi = mid;
+    }
+    return lo;
+}
+
+/* Rays of a treelet other than the root's: up to 4 from the head of its queue, each resuming
+ * the treelet's root with the interval on top of its own stack. */
+inline void load_from_pool(const Machine *m, __global EngineThread *th, int tid, uint t,
+                           EngineState *S, ulong now)
+{
+    __global ulong *cnt = m->cnt;
+    __global TreeletQueue *q = m->tq + t;
+    const uint n = min(4u, q->size);
+    for (uint i = 0; i < 4; ++i) {
+        if (i < n) {
+            const uint r = q->head;
+            const TreeletRay rec = m->pool[r];
+            q->head = rec.next;
+            m->pool[r].next = S->pool_free;
+            S->pool_free = r;
+            th->pre[i] = ray_prepare(rec.ray);
+            th->ray[i] = rec.ray;
+            th->id[i] = rec.id;
+            th->rflags[i] = rec.flags;
+            th->tmin[i] = rec.ray.tmin;
+            th->tmax[i] = rec.ray.tmax;
+            th->hit[i] = rec.hit;
+            th->best_t[i] = rec.hit.t;
+            __global TreeletEntry *own = m->pstacks + (tid * 4 + i) * RAY_STACK;
+            for (uint k = 0; k < rec.sp; ++k) own[k] = m->pool_stack[r * RAY_STACK + k];
+            const TreeletEntry e = own[rec.sp - 1u];
+            th->psp[i] = rec.sp - 1u;
+            th->near[i] = e.near;
+            th->far[i] = far_to_hit(e.far, rec.hit.t);
+            cnt[C_TREELET_RAY_BYTES] += sizeof(TreeletRay) + rec.sp * sizeof(TreeletEntry);
+        } else {
+            th->id[i] = 0u; th->rflags[i] = 0u; th->psp[i] = 0u;
+            th->near[i] = 1.0f; th->far[i] = 0.0f; th->best_t[i] = INFINITY;
+            th->hit[i] = (Hit){INFINITY, -1, 0.0f, 0.0f};
+        }
+    }
+    q->size -= n;
+    seg_set(m->seg, t, q->size);
+    S->pool_queued -= n;
+    cnt[C_TREELET_RAYS_LOADED] += n;
+    cnt[C_RAYS_LOADED] += n;
+    cnt[C_THREADS_LOADED]++;
+    th->ref = MAKE_REF(REF_INNER, m->starts[t]);
+    th->treelet = t;
+    th->sp = 0u;
+#if ACCEL == 2
+    /* A node-BVH treelet is entered at a sibling pair: the first, with the second pushed. */
+    StackEntry second;
+    second.ref = MAKE_REF(REF_INNER, m->starts[t] + 1u);
+    for (int i = 0; i < 4; ++i) { second.near[i] = th->near[i]; second.far[i] = th->far[i]; }
+    m->stacks[tid * STACK_CAP] = second;
+    th->sp = 1u;
+#endif
+    th->leaf_k = 0u;
+    th->flags = 0u;
+    th->nrays = n;
+    th->ready = now + IO_LAT;
+    th->unit = THREAD_TRAV;
+}
+
+/* The IO unit feeds an idle thread from the active queue; when that is empty the scheduler
+ * switches to the largest. Returns 0 (loaded), 1 (the root's rays are still on the host). */
+inline int load_treelet(const Machine *m, __global EngineThread *th, int tid,
+                        __global const QueueRay *queue, EngineState *S, ulong now)
+{
+    uint a = S->active;
+    if (a == LIST_END || m->tq[a].size == 0u) {
+#if TRACE
+        if (S->n_treelets <= 64u)  /* the sizes the decision saw, for the host reference */
+            for (uint t = 0; t < S->n_treelets; ++t) record(m, 5u, m->tq[t].size);
+#endif
+        const ulong top = m->seg[1];
+        const uint b = 0xFFFFFFFFu - (uint)top;
+        if (b != a) {
+            m->cnt[C_QUEUE_SWITCHES]++;
+            m->cnt[C_SWITCH_QUEUE_SUM] += top >> 32;
+            record(m, 3u, b);
+            record(m, 4u, (uint)(top >> 32));
+        }
+        S->active = a = b;
+    }
+    if (a != 0u) {
+        load_from_pool(m, th, tid, a, S, now);
+        return 0;
+    }
+    if (S->q_head == S->q_tail) return 1;
+    const uint before = S->q_head;
+    load_thread(m, th, queue, S, now);
+    m->tq[0].size -= S->q_head - before;
+    seg_set(m->seg, 0u, m->tq[0].size);
+    return 0;
+}
+
+/* A thread leaves its treelet: each ray is finished (its result goes out) or is stored, with
+ * its stack, in the queue of the treelet of its next subtree. 1 if the result buffer or the
+ * ray pool has no room (nothing is changed then). */
+inline int retire_thread(const Machine *m, __global EngineThread *th, int tid,
+                         __global Result *results, EngineState *S, ulong now)
+{
+    __global ulong *cnt = m->cnt;
+    if (S->res_count + th->nrays > S->res_cap) return 1;
+    if (S->pool_queued + th->nrays > POOL_CAP) return 2;
+    for (uint k = 0; k < th->nrays; ++k) {
+        __global TreeletEntry *own = m->pstacks + (tid * 4 + k) * RAY_STACK;
+        uint sp = th->psp[k];
+        const int done = (th->rflags[k] & QUEUE_RAY_ANY_HIT) && th->hit[k].prim >= 0;
+        while (!done && sp > 0u && !(own[sp - 1u].near <= far_to_hit(own[sp - 1u].far, th->best_t[k]))) --sp;
+        if (done || sp == 0u) {
+            results[S->res_count++] = (Result){th->hit[k], th->id[k], 0u, now};
+            cnt[C_RAYS_FINISHED]++;
+            cnt[C_RESULT_BYTES_WRITTEN] += sizeof(Result);
+            continue;
+        }
+        const uint t = treelet_of(m, S->n_treelets, REF_INDEX(own[sp - 1u].ref));
+        const uint r = S->pool_free;
+        S->pool_free = m->pool[r].next;
+        m->pool[r] = (TreeletRay){th->ray[k], th->id[k], th->rflags[k], th->hit[k], sp, LIST_END};
+        for (uint j = 0; j < sp; ++j) m->pool_stack[r * RAY_STACK + j] = own[j];
+        __global TreeletQueue *q = m->tq + t;
+        if (q->size == 0u) q->head = r; else m->pool[q->tail].next = r;
+        q->tail = r;
+        q->size++;
+        seg_set(m->seg, t, q->size);
+        S->pool_queued++;
+        cnt[C_TREELET_RAYS_STORED]++;
+        cnt[C_TREELET_RAY_BYTES] += sizeof(TreeletRay) + sp * sizeof(TreeletEntry);
+    }
+    return 0;
+}
+#endif
 
 #define TMASK ((1ul << TBITS) - 1ul)
 
@@ -357,9 +565,12 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
                          __global CacheWay *l1v, __global CacheWay *l2,
                          __global EngineState *state, __global ulong *cnt,
                          __global uint2 *trace, __global uint *trace_count, const uint trace_cap,
-                         const ulong max_cycle)
+                         __global const uint *starts, __global TreeletQueue *tq, __global ulong *seg,
+                         __global TreeletRay *pool, __global TreeletEntry *pool_stack,
+                         __global TreeletEntry *pstacks, const ulong max_cycle)
 {
-    const Machine m = {image, l1n, l1v, l2, cnt, trace, trace_count, trace_cap};
+    const Machine m = {image, l1n, l1v, l2, cnt, trace, trace_count, trace_cap,
+                       starts, tq, seg, pool, pool_stack, pstacks, stacks};
     EngineState S = *state;
     ulong now = S.now;
     uint stop;
@@ -374,11 +585,19 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         n_mem += (threads[i].flags & TF_MEMWAIT) != 0;
     }
 #define REQUEUE(i) requeue(threads + (i), (i), h_trav, &n_trav, h_geom, &n_geom, h_done, &n_done, h_idle, &n_idle)
+#if TREELETS
+    /* The root treelet's queue is the ring plus the rays the host still holds for it. */
+    tq[0].size = S.q_tail - S.q_head + S.host_pending;
+    seg_set(seg, 0u, tq[0].size);
+#define NO_RAYS ((seg[1] >> 32) == 0ul)
+#else
+#define NO_RAYS (S.q_head == S.q_tail)
+#endif
     for (;;) {
         const ulong t_trav = n_trav ? h_trav[0] >> TBITS : NEVER;
         const ulong t_geom = n_geom ? h_geom[0] >> TBITS : NEVER;
         const ulong t_done = n_done ? h_done[0] >> TBITS : NEVER;
-        const int queue_empty = S.q_head == S.q_tail;
+        const int queue_empty = NO_RAYS;
         /* A thread idles for want of rays: let the host refill the ring, or shade the results
          * waiting, so that new rays reach the engine within a cycle, not a launch. */
         if (n_idle && queue_empty && (S.more_pending || S.res_count)) { stop = ENGINE_STOP_REFILL; break; }
@@ -404,31 +623,40 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         while (n_done && (h_done[0] >> TBITS) <= now) {
             const int i = (int)(h_done[0] & TMASK);
             __global EngineThread *th = threads + i;
+#if TREELETS
+            if ((full = retire_thread(&m, th, i, results, &S, now))) break;
+#else
             if (S.res_count + th->nrays > S.res_cap) { full = 1; break; }
-            heap_pop(h_done, &n_done);
             for (uint k = 0; k < th->nrays; ++k)
                 results[S.res_count++] = (Result){th->hit[k], th->id[k], 0u, now};
             cnt[C_RAYS_FINISHED] += th->nrays;
             cnt[C_RESULT_BYTES_WRITTEN] += th->nrays * sizeof(Result);
+#endif
+            heap_pop(h_done, &n_done);
             th->unit = THREAD_IDLE;
             th->since = now;
             REQUEUE(i);
         }
-        if (full) { stop = ENGINE_STOP_RESULTS; break; }
-        if (n_idle && S.q_head != S.q_tail && S.io_free <= now) {
-            const int i = (int)heap_pop(h_idle, &n_idle);
+        if (full) { stop = full == 2 ? ENGINE_STOP_POOL : ENGINE_STOP_RESULTS; break; }
+        if (n_idle && !NO_RAYS && S.io_free <= now) {
+            const int i = (int)h_idle[0];
+#if TREELETS
+            if (load_treelet(&m, threads + i, i, queue, &S, now)) { stop = ENGINE_STOP_REFILL; break; }
+#else
             load_thread(&m, threads + i, queue, &S, now);
+#endif
+            heap_pop(h_idle, &n_idle);
             REQUEUE(i);
             S.io_free = now + 1;
         }
         if (tt <= now) {
             const int i = (int)(heap_pop(h_trav, &n_trav) & TMASK);
             const uint was = threads[i].flags & TF_MEMWAIT;
-            const int overflow = trav_pass(&m, threads + i, stacks + i * STACK_CAP, now);
+            const int overflow = trav_pass(&m, threads + i, i, stacks + i * STACK_CAP, now);
             S.trav_free = now + 1;
             if (overflow) {
                 S.error_ray = threads[i].id[0];
-                stop = ENGINE_STOP_OVERFLOW;
+                stop = overflow == 2 ? ENGINE_STOP_RAY_STACK : ENGINE_STOP_OVERFLOW;
                 break;
             }
             n_mem += (threads[i].flags & TF_MEMWAIT) ? !was : -(int)(was != 0);
@@ -443,6 +671,7 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         }
     }
 #undef REQUEUE
+#undef NO_RAYS
     S.now = now;
     S.stop = stop;
     *state = S;

@@ -31,18 +31,28 @@ typedef struct {
     uint leaf_k; uint nrays;
     uint id[4]; uint rflags[4];
     float tmin[4]; float tmax[4]; float near[4]; float far[4]; float best_t[4]; Hit hit[4];
-    RayPre pre[4];
-} EngineThread;                                                                       /* 408 B */
+    RayPre pre[4]; Ray ray[4];
+    uint treelet; uint psp[4]; uint pad;
+} EngineThread;                                                                       /* 560 B */
 
 #define ENGINE_STOP_LAUNCH 0u
 #define ENGINE_STOP_IDLE 1u
 #define ENGINE_STOP_REFILL 2u
 #define ENGINE_STOP_RESULTS 3u
 #define ENGINE_STOP_OVERFLOW 4u
+#define ENGINE_STOP_RAY_STACK 5u
+#define ENGINE_STOP_POOL 6u
 typedef struct {
     ulong now; ulong trav_free; ulong geom_free; ulong io_free;
     uint q_head; uint q_tail; uint q_cap; uint res_count;
     uint res_cap; uint more_pending; uint stop; uint error_ray;
-} EngineState;                                                                        /* 64 B */
+    uint active; uint pool_free; uint n_treelets; uint host_pending;
+    uint pool_queued; uint pad;
+} EngineState;                                                                        /* 88 B */
+
+typedef struct { uint ref; float near; float far; } TreeletEntry;                     /* 12 B */
+#define LIST_END 0xFFFFFFFFu
+typedef struct { Ray ray; uint id; uint flags; Hit hit; uint sp; uint next; } TreeletRay; /* 64 B */
+typedef struct { uint head; uint tail; uint size; uint pad; } TreeletQueue;           /* 16 B */
 
 #endif

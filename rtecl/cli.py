@@ -98,11 +98,14 @@ def scene():
               default=("all",), show_default=True, help="Structures to build and describe.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Also write the report as JSON.")
+@click.option("--treelet-kb", type=click.IntRange(1), default=32, show_default=True,
+              help="Treelet budget for the treelet report (the engine's default: the L1 node cache).")
 @build_options
 @device_option
-def scene_info(name, accels, json_path, bins, leaf_size, cache_dir, device):
+def scene_info(name, accels, json_path, treelet_kb, bins, leaf_size, cache_dir, device):
     """Triangles, dropped triangles, bounds and, per structure, nodes, leaves, depth, bytes,
     SAH cost and build seconds. NAME: a built-in, a name in $RTECL_SCENES, or a file."""
+    from rtecl.accel.treelets import partition
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
 
@@ -127,6 +130,12 @@ def scene_info(name, accels, json_path, bins, leaf_size, cache_dir, device):
         report["accels"][a] = {**s.as_dict(), "params": img.params, "fits_device": fits}
         click.echo(f"{a:6} {s.nodes:>10,} {s.leaves:>10,} {s.max_depth:>6} "
                    f"{s.bytes / 2**20:>8.2f} {s.sah_cost:>9.2f} {s.build_s:>8.2f}  {'yes' if fits else 'NO'}")
+        tl = partition(img, treelet_kb * 1024)[1].summary()
+        report["accels"][a]["treelets"] = tl
+        if tl["treelets"]:
+            click.echo(f"       treelets of {treelet_kb} kB: {tl['treelets']:,}; bytes min {tl['bytes_min']}, "
+                       f"quartiles {tl['bytes_p25']:.0f} / {tl['bytes_median']:.0f} / {tl['bytes_p75']:.0f}, "
+                       f"max {tl['bytes_max']}, mean {tl['bytes_mean']:.0f}; {tl['full_fraction']:.1%} full")
     if json_path:
         Path(json_path).write_text(json.dumps(report, indent=2))
 
@@ -234,6 +243,8 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @click.option("--clock-ghz", type=float, default=None, help="Clock that converts cycles into seconds.")
 @click.option("--launch-cycles", type=int, default=None, help="Cycles per kernel launch between shading.")
 @click.option("--stack-spill/--no-stack-spill", default=None, help="Spill stack overflow to memory.")
+@click.option("--treelets/--no-treelets", default=None, help="Treelets with one queue each and the lazy scheduler.")
+@click.option("--treelet-kb", type=int, default=None, help="Treelet budget in kB (default: the L1 node cache size).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Write the record (figures, raw counters, config) as JSON.")
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
@@ -242,7 +253,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @device_option
 def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, batch, config_path,
              l2, l1_kb, l1_ways, l1_line, l2_kb, threads, mem_latency, l2_latency, clock_ghz, launch_cycles,
-             stack_spill, json_path, image_path, bins, leaf_size, cache_dir, device):
+             stack_spill, treelets, treelet_kb, json_path, image_path, bins, leaf_size, cache_dir, device):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
     import dataclasses
 
@@ -261,7 +272,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
         l2=l2, l1_node_kb=l1_kb, l1_vertex_kb=l1_kb, l1_node_ways=l1_ways, l1_vertex_ways=l1_ways,
         l1_node_line=l1_line, l1_vertex_line=l1_line, l2_kb=l2_kb, threads=threads,
         mem_latency=mem_latency, l2_latency=l2_latency, clock_ghz=clock_ghz,
-        launch_cycles=launch_cycles, stack_spill=stack_spill,
+        launch_cycles=launch_cycles, stack_spill=stack_spill, treelets=treelets, treelet_kb=treelet_kb,
     )
     rt = runtime(device)
     sc = load_scene(scene_name)
@@ -272,7 +283,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True)
     rec = result.record
     click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {accel}, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
-               f"{cam.width}x{cam.height}x{spp} on {rt.name}")
+               f"treelets {'on' if cfg.treelets else 'off'}, {cam.width}x{cam.height}x{spp} on {rt.name}")
     click.echo(format_column(rec))
     if json_path:
         Path(json_path).write_text(json.dumps(rec, indent=2))

@@ -131,7 +131,9 @@ CACHE_EMPTY = 0xFFFFFFFF
 #: An engine thread (4 rays) between launches. ``unit``: 0 idle, 1 wants the traversal unit,
 #: 2 the geometry unit, 3 done (results go out at ``ready``). ``flags``: bit 0 the data of the
 #: next pass has arrived (no cache lookup), bit 1 waiting for memory, bit 2 a stack pop is due.
-#: ``since``: the cycle an idle thread became idle. Unused lanes have near > far.
+#: ``since``: the cycle an idle thread became idle. Unused lanes have near > far. With treelets:
+#: ``treelet`` the one the thread traverses, ``psp`` each ray's own stack depth (its entries are
+#: in a TREELET_ENTRY buffer), ``ray`` the rays as loaded (to store them in a queue again).
 ENGINE_THREAD = _dtype(
     [
         ("ready", U8), ("since", U8), ("unit", U4), ("flags", U4), ("ref", U4), ("sp", U4),
@@ -139,24 +141,43 @@ ENGINE_THREAD = _dtype(
         ("id", U4, ENGINE_PACKET), ("rflags", U4, ENGINE_PACKET),
         ("tmin", F4, ENGINE_PACKET), ("tmax", F4, ENGINE_PACKET), ("near", F4, ENGINE_PACKET),
         ("far", F4, ENGINE_PACKET), ("best_t", F4, ENGINE_PACKET), ("hit", HIT, ENGINE_PACKET),
-        ("pre", RAY_PRE, ENGINE_PACKET),
+        ("pre", RAY_PRE, ENGINE_PACKET), ("ray", RAY, ENGINE_PACKET),
+        ("treelet", U4), ("psp", U4, ENGINE_PACKET), ("pad", U4),
     ],
-    8 * 2 + 4 * 6 + 16 * 2 + 16 * 5 + 64 + 192,
+    8 * 2 + 4 * 6 + 16 * 2 + 16 * 5 + 64 + 192 + 128 + 24,
 )
 THREAD_IDLE, THREAD_TRAV, THREAD_GEOM, THREAD_DONE = 0, 1, 2, 3
 
-#: Engine registers between launches (64 B). The input queue is a ring of ``q_cap`` QUEUE_RAY
+#: A deferred subtree on a ray's own stack (12 B): a treelet root and the ray's interval.
+TREELET_ENTRY = _dtype([("ref", U4), ("near", F4), ("far", F4)], 12)
+
+#: A ray waiting in a treelet's queue (64 B + its stack entries, stored beside it): the ray,
+#: its id and flags, its hit so far, its stack depth, and the next record in the queue (a linked
+#: FIFO in a pool; 0xFFFFFFFF ends it). Storing and loading one is ray traffic.
+TREELET_RAY = _dtype([("ray", RAY), ("id", U4), ("flags", U4), ("hit", HIT), ("sp", U4), ("next", U4)], 64)
+LIST_END = 0xFFFFFFFF
+
+#: A treelet queue (16 B): first and last record and the number of rays in it.
+TREELET_QUEUE = _dtype([("head", U4), ("tail", U4), ("size", U4), ("pad", U4)], 16)
+
+#: Engine registers between launches (88 B). The input queue is a ring of ``q_cap`` QUEUE_RAY
 #: records, ``q_head`` .. ``q_tail`` (monotonic counts; slot = count % q_cap). ``stop`` says why
-#: the last launch returned (ENGINE_STOP_*); ``error_ray`` names the ray of an error.
+#: the last launch returned (ENGINE_STOP_*); ``error_ray`` names the ray of an error. With
+#: treelets: ``active`` the treelet whose queue idle threads load from, ``pool_free`` the first
+#: free queue record, ``host_pending`` rays for the root treelet still on the host,
+#: ``pool_queued`` rays in the queues of the other treelets.
 ENGINE_STATE = _dtype(
     [
         ("now", U8), ("trav_free", U8), ("geom_free", U8), ("io_free", U8),
         ("q_head", U4), ("q_tail", U4), ("q_cap", U4), ("res_count", U4),
         ("res_cap", U4), ("more_pending", U4), ("stop", U4), ("error_ray", U4),
+        ("active", U4), ("pool_free", U4), ("n_treelets", U4), ("host_pending", U4),
+        ("pool_queued", U4), ("pad", U4),
     ],
-    64,
+    88,
 )
-ENGINE_STOP_LAUNCH, ENGINE_STOP_IDLE, ENGINE_STOP_REFILL, ENGINE_STOP_RESULTS, ENGINE_STOP_OVERFLOW = range(5)
+(ENGINE_STOP_LAUNCH, ENGINE_STOP_IDLE, ENGINE_STOP_REFILL, ENGINE_STOP_RESULTS, ENGINE_STOP_OVERFLOW,
+ ENGINE_STOP_RAY_STACK, ENGINE_STOP_POOL) = range(7)
 
 #: All records mirrored in kernels/layouts.h (and kernels/engine_layouts.h), by C struct name.
 C_STRUCTS = {
@@ -175,6 +196,9 @@ C_STRUCTS = {
     "CacheWay": CACHE_WAY,
     "EngineThread": ENGINE_THREAD,
     "EngineState": ENGINE_STATE,
+    "TreeletEntry": TREELET_ENTRY,
+    "TreeletRay": TREELET_RAY,
+    "TreeletQueue": TREELET_QUEUE,
 }
 
 

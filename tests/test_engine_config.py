@@ -14,7 +14,8 @@ SPEC = {
     "l1_node_kb": 32, "l1_node_ways": 4, "l1_node_line": 16,
     "l1_vertex_kb": 32, "l1_vertex_ways": 4, "l1_vertex_line": 16,
     "l2": False, "l2_kb": 1024, "l2_ways": 4, "l2_line": 64, "l2_latency": 100,
-    "mem_latency": 600, "clock_ghz": 2.0, "io_latency": 0, "launch_cycles": 200_000,
+    "mem_latency": 600, "clock_ghz": 2.0, "io_latency": 0, "treelets": False, "treelet_kb": 0,
+    "treelet_pool": 0, "launch_cycles": 200_000,
     "queue_capacity": 1 << 20,
 }
 

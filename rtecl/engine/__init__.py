@@ -34,14 +34,17 @@ def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "
 
     kwargs = {"in_flight": in_flight} if shader == "continuation" else {}
     sh = SHADERS[shader](scene, camera.rays(), ao, **kwargs)
-    engine = Engine(image, rt, config)
+    # With treelets the queues must hold every ray the frame (or a batch) can have in flight.
+    in_flight = (batch or sh.n_pixels) * (1 + ao.spp)
+    engine = Engine(image, rt, config, pool_capacity=min(in_flight, sh.id_count))
     frame = run_frame(engine, sh, batch=batch, progress=progress)
     rec = {
         "scene": scene.name, "triangles": scene.triangle_count, "accel": image.layout.name.lower(),
-        "shader": shader, "l2": config.l2, "treelets": False, "width": camera.width,
+        "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
         "height": camera.height, "spp": ao.spp, "seed": ao.seed, "device": rt.name,
-        "queue_switches": None, "avg_queue_size": None,
     }
+    if engine.treelets is not None:
+        rec["treelet_summary"] = engine.treelets.summary()
     rec.update(figures(frame.counters, frame.cycles, config, frame.host_s))
     rec["in_flight"] = in_flight if shader == "continuation" else None
     rec["batch"] = batch

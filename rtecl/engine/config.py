@@ -22,7 +22,7 @@ _MINIMUM = {
     "threads": (1, "thread"), "stack_entries": (1, "stack entry"), "trav_latency": (1, "cycle"),
     "geom_latency": (1, "cycle"), "geom_cycles_per_ray": (1, "cycle"), "l2_latency": (0, "cycles"),
     "mem_latency": (0, "cycles"), "io_latency": (0, "cycles"), "launch_cycles": (1, "cycle"),
-    "queue_capacity": (256, "ray records"),
+    "queue_capacity": (256, "ray records"), "treelet_kb": (0, "kB"), "treelet_pool": (0, "ray records"),
     **{f"{c}_kb": (1, "kB") for c in CACHES}, **{f"{c}_ways": (1, "way") for c in CACHES},
 }
 
@@ -70,6 +70,11 @@ class EngineConfig:
     io_latency: int = _field(0, "cycles", "from the IO unit taking rays off the input queue to the "
                              "thread being ready; 0 because the IO unit reads the sequential queue "
                              "ahead of need, so loading costs bandwidth but no latency")
+    treelets: bool = _field(False, "flag", "cut the tree into treelets with one ray queue each and "
+                            "the lazy scheduler (SPEC §3; off)")
+    treelet_kb: int = _field(0, "kB", "treelet budget; 0: the L1 node cache size (spec default)")
+    treelet_pool: int = _field(0, "ray records", "rays the treelet queues can hold at once; 0: as "
+                               "many as the frame can have in flight (simulator choice)")
     launch_cycles: int = _field(200_000, "cycles", "cycles one kernel launch simulates before the "
                                 "host shades the results (simulator choice: 200000)")
     queue_capacity: int = _field(1 << 20, "ray records", "ray records the device input queue "
@@ -135,6 +140,11 @@ class EngineConfig:
     def sets(self, cache):
         """Number of sets of ``cache``, one of ``CACHES``."""
         return self.cache_geometry(cache)[0]
+
+    @property
+    def treelet_bytes(self) -> int:
+        """The treelet budget in bytes (``treelet_kb``, else the L1 node cache size)."""
+        return (self.treelet_kb or self.l1_node_kb) * 1024
 
     def as_dict(self):
         """All fields as a plain dict of JSON-able values."""

@@ -15,6 +15,10 @@ _CACHE = ("access", "hit", "merged", "miss")
 NAMES = (
     # IO unit and queues
     "rays_loaded", "rays_finished", "threads_loaded", "ray_bytes_read", "result_bytes_written",
+    # treelets: rays stored to and loaded from treelet queues with their stacks, their bytes,
+    # switches of the active queue and the sizes of the queues switched to
+    "treelet_rays_stored", "treelet_rays_loaded", "treelet_ray_bytes", "queue_switches",
+    "switch_queue_sum",
     # units
     "trav_passes", "node_fetches", "geom_passes", "triangle_tests",
     # caches: requests, hits, requests merged into a fill in flight, misses; bytes delivered

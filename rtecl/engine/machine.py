@@ -16,6 +16,7 @@ import pyopencl as cl
 
 from rtecl import layouts as L
 from rtecl.accel.image import AccelImage
+from rtecl.accel.treelets import Treelets, partition
 from rtecl.device import Runtime
 from rtecl.engine import counters
 from rtecl.engine.config import EngineConfig
@@ -33,18 +34,29 @@ def _log2(n: int) -> int:
 class Engine:
     """One simulated RTE on one structure, resident on an OpenCL device.
 
-    ``trace_capacity`` > 0 records the first that many cache requests as (cache, byte address)
-    pairs, cache 0 = L1 node, 1 = L1 vertex, 2 = L2 (in request order), for the cache tests.
+    ``trace_capacity`` > 0 records the first that many events as (kind, value) pairs, in order:
+    cache requests (kind 0 = L1 node, 1 = L1 vertex, 2 = L2; value a byte address) and, with
+    treelets, scheduler switches (3: the treelet switched to, 4: its queue size; with at most 64
+    treelets preceded by 5: the size of every queue the decision saw). With treelets the image is
+    re-laid (``self.image``) unless ``treelets`` gives the partition it already has.
     """
 
     def __init__(self, image: AccelImage, rt: Runtime, config: EngineConfig | None = None,
-                 trace_capacity: int = 0):
-        self.image, self.rt = image, rt
+                 trace_capacity: int = 0, treelets: Treelets | None = None, pool_capacity: int = 0):
+        self.rt = rt
         self.config = cfg = config or EngineConfig()
+        if cfg.treelets and treelets is None:
+            image, treelets = partition(image, cfg.treelet_bytes)
+        self.image, self.treelets = image, treelets if cfg.treelets else None
         depth = int(image.header["max_depth"])
+        # A ray's own stack (treelets) holds at most one entry per level of the tree.
+        self.ray_stack = min(cfg.stack_entries, depth + 1)
+        self.pool_cap = (cfg.treelet_pool or pool_capacity or cfg.queue_capacity) if cfg.treelets else 1
         # With spilling the stack buffer holds the deepest path; the first stack_entries are on
         # chip, the rest is memory traffic.
         self.stack_cap = max(cfg.stack_entries, depth + 1) if cfg.stack_spill else cfg.stack_entries
+        n = self.treelets.count if self.treelets else 0
+        self.seg_p = 1 << max(0, (max(n, 1) - 1).bit_length())
         self.kernel = rt.kernel("engine.cl", "engine_run", self._defines(trace_capacity > 0))
         ctx = rt.context
         mf = cl.mem_flags
@@ -66,8 +78,34 @@ class Engine:
         self.trace_capacity = trace_capacity
         self.d_trace = cl.Buffer(ctx, mf.READ_WRITE, max(trace_capacity, 1) * 8)
         self.d_trace_count = rt.to_device(np.zeros(1, np.uint32), "trace count", True)
+        self._treelet_buffers()
         self.pending: collections.deque[np.ndarray] = collections.deque()
         self.launches = 0
+
+    def _treelet_buffers(self) -> None:
+        """Treelet queues, the scheduler's tournament tree, the ray pool (1-element placeholders
+        without treelets)."""
+        rt, cfg = self.rt, self.config
+        n = self.treelets.count if self.treelets else 0
+        starts = self.treelets.starts if self.treelets else np.zeros(2, np.int64)
+        self.d_starts = rt.to_device(starts.astype(np.uint32), "treelet starts")
+        self.d_tq = rt.to_device(np.zeros(max(n, 1), L.TREELET_QUEUE), "treelet queues", True)
+        seg = np.zeros(2 * self.seg_p, np.uint64)
+        seg[self.seg_p:self.seg_p + n] = 0xFFFFFFFF - np.arange(n, dtype=np.uint64)
+        for i in range(self.seg_p - 1, 0, -1):
+            seg[i] = max(seg[2 * i], seg[2 * i + 1])
+        self.d_seg = rt.to_device(seg, "treelet scheduler", True)
+        pool = np.zeros(self.pool_cap, L.TREELET_RAY)
+        pool["next"] = np.arange(1, self.pool_cap + 1, dtype=np.uint64).astype(np.uint32)
+        self.d_pool = rt.to_device(pool, "treelet ray pool", True)
+        mf = cl.mem_flags
+        entries = self.pool_cap * self.ray_stack if self.treelets else 1
+        rt.check_fits(entries * L.TREELET_ENTRY.itemsize, "the treelet queues' ray stacks")
+        self.d_pool_stack = cl.Buffer(rt.context, mf.READ_WRITE, entries * L.TREELET_ENTRY.itemsize)
+        own = cfg.threads * L.ENGINE_PACKET * self.ray_stack if self.treelets else 1
+        self.d_pstacks = cl.Buffer(rt.context, mf.READ_WRITE, own * L.TREELET_ENTRY.itemsize)
+        self.state["active"] = L.LIST_END
+        self.state["n_treelets"] = n
 
     def _defines(self, trace: bool) -> tuple:
         cfg = self.config
@@ -80,6 +118,8 @@ class Engine:
             "IO_LAT": cfg.io_latency, "MEM_LAT": cfg.mem_latency, "L2": int(cfg.l2),
             "L2_LAT": cfg.l2_latency, "TRACE": int(trace),
             "TBITS": max(1, (cfg.threads - 1).bit_length()),  # bits of a thread index
+            "TREELETS": int(cfg.treelets), "RAY_STACK": self.ray_stack, "POOL_CAP": self.pool_cap,
+            "SEG_P": self.seg_p,
         }
         for cache, prefix in (("l1_node", "L1N"), ("l1_vertex", "L1V"), ("l2", "L2")):
             sets, ways, line = cfg.cache_geometry(cache)
@@ -99,9 +139,9 @@ class Engine:
 
     @property
     def queued(self) -> int:
-        """Rays waiting in the input queue (device ring and host overflow)."""
+        """Rays waiting in queues: the input ring, its host overflow, the treelet queues."""
         s = self.state[0]
-        return int(s["q_tail"] - s["q_head"]) + sum(len(p) for p in self.pending)
+        return int(s["q_tail"] - s["q_head"]) + sum(len(p) for p in self.pending) + int(s["pool_queued"])
 
     def submit(self, records: np.ndarray) -> None:
         """Append QUEUE_RAY records to the input queue (in order)."""
@@ -135,13 +175,15 @@ class Engine:
         self._push_pending()
         s = self.state[0]
         s["more_pending"] = int(bool(self.pending))
+        s["host_pending"] = sum(len(p) for p in self.pending)
         s["res_count"] = 0
         q = self.rt.queue
         cl.enqueue_copy(q, self.d_state, self.state)
         self.kernel.set_args(self.d_image, self.d_queue, self.d_results, self.d_threads,
                              self.d_stacks, *self.d_caches, self.d_state, self.d_counters,
                              self.d_trace, self.d_trace_count, np.uint32(self.trace_capacity),
-                             np.uint64(self.now + cycles))
+                             self.d_starts, self.d_tq, self.d_seg, self.d_pool, self.d_pool_stack,
+                             self.d_pstacks, np.uint64(self.now + cycles))
         cl.enqueue_nd_range_kernel(q, self.kernel, (1,), (1,))
         cl.enqueue_copy(q, self.state, self.d_state)
         q.finish()
@@ -151,6 +193,13 @@ class Engine:
         if n:
             cl.enqueue_copy(q, results, self.d_results)
         stop = int(s["stop"])
+        if stop == L.ENGINE_STOP_RAY_STACK:
+            raise EngineStackOverflow(
+                f"ray {int(s['error_ray'])}: its own stack overflowed ({self.ray_stack} entries; "
+                f"the {self.image.layout.name} tree is {int(self.image.header['max_depth'])} levels deep)")
+        if stop == L.ENGINE_STOP_POOL:
+            raise RteclError(f"the treelet queues are full ({self.pool_cap} rays); raise "
+                             f"treelet_pool or simulate in batches (--batch)")
         if stop == L.ENGINE_STOP_OVERFLOW:
             raise EngineStackOverflow(
                 f"ray {int(s['error_ray'])}: engine stack overflow ({self.config.stack_entries} "

@@ -21,7 +21,7 @@ def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float) ->
 
     l2 = cfg.l2
     rays = c["rays_finished"]
-    ray_bytes = c["ray_bytes_read"] + c["result_bytes_written"]
+    ray_bytes = c["ray_bytes_read"] + c["result_bytes_written"] + c["treelet_ray_bytes"]
     thread_cycles = cfg.threads * cycles
     out = {
         "rays": rays,
@@ -40,6 +40,9 @@ def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float) ->
         "ray_bw_gbs": gbs(ray_bytes),
         "mem_bw_gbs": gbs(c["mem_line_bytes"] + ray_bytes + c["stack_spill_bytes"]),
         "latency_cycles": c["latency_sum"] / rays if rays else None,
+        "queue_switches": c["queue_switches"] if cfg.treelets else None,
+        "avg_queue_size": (c["switch_queue_sum"] / c["queue_switches"] if c["queue_switches"] else None)
+        if cfg.treelets else None,
         "host_s": host_s,
         "sim_rays_per_host_s": rays / host_s if host_s else None,
         "sim_cycles_per_host_s": cycles / host_s if host_s else None,
