@@ -23,47 +23,9 @@ from rtecl.catalog import find_scene_file, load_scene
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
 from rtecl.host.ao import AOParams
+from rtecl.published import CONFERENCE
 
 CONFIGS = [("continuation", False), ("continuation", True), ("tail", False), ("tail", True)]
-
-#: SPEC §6, Conference with treelets: (shader, l2) -> figures.
-PUBLISHED_TREELETS = {
-    ("continuation", False): dict(l1_hit_vertices=83, l1_hit_nodes=70, l1_bw_vertices_gbs=9.3,
-                                  l1_bw_nodes_gbs=6.5, ray_bw_gbs=1.3, mem_bw_gbs=5.5,
-                                  latency_cycles=2.8e6, queue_switches=104718, avg_queue_size=87,
-                                  throughput_mrays=67.2),
-    ("continuation", True): dict(l1_hit_vertices=86, l1_hit_nodes=73, l1_bw_vertices_gbs=14.0,
-                                 l1_bw_nodes_gbs=9.8, l2_hit_vertices=79, l2_hit_nodes=62,
-                                 l2_bw_vertices_gbs=2.0, l2_bw_nodes_gbs=2.7, ray_bw_gbs=1.3,
-                                 mem_bw_gbs=7.1, latency_cycles=2.2e6, queue_switches=103067,
-                                 avg_queue_size=88, throughput_mrays=101.2),
-    ("tail", False): dict(l1_hit_vertices=96.2, l1_hit_nodes=92.3, l1_bw_vertices_gbs=14.0,
-                          l1_bw_nodes_gbs=9.8, ray_bw_gbs=1.2, mem_bw_gbs=2.5, latency_cycles=15.8e6,
-                          queue_switches=13220, avg_queue_size=659, throughput_mrays=103.6),
-    ("tail", True): dict(l1_hit_vertices=97, l1_hit_nodes=93, l1_bw_vertices_gbs=15.4,
-                         l1_bw_nodes_gbs=10.7, l2_hit_vertices=73, l2_hit_nodes=61,
-                         l2_bw_vertices_gbs=0.4, l2_bw_nodes_gbs=0.7, ray_bw_gbs=1.2, mem_bw_gbs=2.8,
-                         latency_cycles=15.4e6, queue_switches=13176, avg_queue_size=661,
-                         throughput_mrays=112.8),
-}
-
-#: SPEC §6, Conference without treelets: (shader, l2) -> figures.
-PUBLISHED = {
-    ("continuation", False): dict(l1_hit_vertices=68, l1_hit_nodes=53, l1_bw_vertices_gbs=6.7,
-                                  l1_bw_nodes_gbs=4.7, mem_bw_gbs=4.4, latency_cycles=6.0e6,
-                                  throughput_mrays=47.8),
-    ("continuation", True): dict(l1_hit_vertices=69, l1_hit_nodes=55, l1_bw_vertices_gbs=15.7,
-                                 l1_bw_nodes_gbs=11.0, l2_hit_vertices=95, l2_hit_nodes=84,
-                                 l2_bw_vertices_gbs=4.8, l2_bw_nodes_gbs=4.9, mem_bw_gbs=4.2,
-                                 latency_cycles=2.7e6, throughput_mrays=112.4),
-    ("tail", False): dict(l1_hit_vertices=76, l1_hit_nodes=64, l1_bw_vertices_gbs=8.3,
-                          l1_bw_nodes_gbs=5.8, mem_bw_gbs=4.4, latency_cycles=4.9e6,
-                          throughput_mrays=61.1),
-    ("tail", True): dict(l1_hit_vertices=78, l1_hit_nodes=67, l1_bw_vertices_gbs=16.3,
-                         l1_bw_nodes_gbs=11.2, l2_hit_vertices=93, l2_hit_nodes=79,
-                         l2_bw_vertices_gbs=3.6, l2_bw_nodes_gbs=3.7, mem_bw_gbs=4.1,
-                         latency_cycles=2.6e6, throughput_mrays=117.4),
-}
 
 ROWS = [
     ("L1 hit vertices %", "l1_hit_vertices", "{:.1f}"), ("L1 hit nodes %", "l1_hit_nodes", "{:.1f}"),
@@ -189,9 +151,9 @@ def main():
                 print(f"  {shader:12} L2 {'on ' if l2 else 'off'} treelets {'on ' if treelets else 'off'}: "
                       f"{run.record['throughput_mrays']:.1f} Mrays/s, {run.record['host_s']:.1f} host s", flush=True)
         conf = sc.name == "conference"
-        table(f"{sc.name}, Table 1: no treelets", [by[c + (False,)] for c in CONFIGS], PUBLISHED if conf else None)
-        table(f"{sc.name}, Table 2: treelets, lazy scheduler", [by[c + (True,)] for c in CONFIGS],
-              PUBLISHED_TREELETS if conf else None)
+        for tl, title in ((False, "Table 1: no treelets"), (True, "Table 2: treelets, lazy scheduler")):
+            pub = {c: CONFERENCE[c + (tl,)] for c in CONFIGS} if conf else None
+            table(f"{sc.name}, {title}", [by[c + (tl,)] for c in CONFIGS], pub)
         print(f"\n{sc.name}: SPEC §6's claims")
         print("\n".join(check_claims(by)))
         host = {tl: sum(by[c + (tl,)]["host_s"] for c in CONFIGS) for tl in (False, True)}

@@ -11,7 +11,7 @@
  * The traversal step, stack pop and triangle test are the functions of trav.h, the structure's
  * header and triangle.h: the very code of the functional kernels, with PACKET = 4.
  *
- * Build-time parameters (-D, from rtecl.engine.config): ACCEL, THREADS, STACK_ENTRIES,
+ * Build-time parameters (-D, from rtecl.engine.config): ACCEL, NODE_CYCLES, THREADS, STACK_ENTRIES,
  * STACK_CAP (entries per thread in the stack buffer), STACK_SPILL, TRAV_LAT, GEOM_LAT,
  * GEOM_CYCLES, GEOM_CYCLES_PER_RAY, GEOM_SKIP_MASKED, IO_LAT, MEM_LAT, L1N_SETS/WAYS/SHIFT, L1V_SETS/WAYS/SHIFT, L2, L2_SETS/WAYS/SHIFT,
  * L2_LAT, TRACE, TBITS, TREELETS (with SEG_P, RAY_STACK, POOL_CAP), and the counter indices C_*
@@ -167,6 +167,7 @@ inline int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
         if (!(near[i] <= far[i])) continue;
         if (th->psp[i] >= RAY_STACK) return 1;
         m->pstacks[(tid * 4 + i) * RAY_STACK + th->psp[i]++] = (TreeletEntry){ref, near[i], far[i]};
+        m->cnt[C_MAX_RAY_STACK_DEPTH] = max(m->cnt[C_MAX_RAY_STACK_DEPTH], (ulong)th->psp[i]);
     }
     return 0;
 }
@@ -175,8 +176,9 @@ inline int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
 /* Returns 0, 1 when a push overflowed the thread's stack, 2 when a ray's own stack overflowed
  * (treelets); the launch then stops with the error. */
 inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
-                     __global StackEntry *stack, ulong now)
+                     __global StackEntry *stack, ulong now, uint *busy)
 {
+    *busy = 1u;  /* a pop, a leaf handed on, or a miss takes the issue cycle only */
     __global ulong *cnt = m->cnt;
     cnt[C_TC_TRAV_WAIT] += now - th->ready;
     cnt[C_TRAV_PASSES]++;
@@ -221,6 +223,7 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
         }
     }
     th->flags &= ~(TF_FETCHED | TF_MEMWAIT);
+    *busy = NODE_CYCLES;  /* the node test: ceil(plane tests / TRAV_PLANES_PER_CYCLE) */
     StackEntry pushed;
     const int action = accel_step(m->image, p, &ref, near, far, &pushed);
     int push = action == STEP_PUSH, go = action != STEP_POP;
@@ -652,8 +655,10 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         if (tt <= now) {
             const int i = (int)(heap_pop(h_trav, &n_trav) & TMASK);
             const uint was = threads[i].flags & TF_MEMWAIT;
-            const int overflow = trav_pass(&m, threads + i, i, stacks + i * STACK_CAP, now);
-            S.trav_free = now + 1;
+            uint busy;
+            const int overflow = trav_pass(&m, threads + i, i, stacks + i * STACK_CAP, now, &busy);
+            S.trav_free = now + busy;
+            cnt[C_TRAV_BUSY_CYCLES] += busy;
             if (overflow) {
                 S.error_ray = threads[i].id[0];
                 stop = overflow == 2 ? ENGINE_STOP_RAY_STACK : ENGINE_STOP_OVERFLOW;

@@ -291,6 +291,29 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
         write_image(image_path, result.image)
 
 
+@cli.command()
+@click.option("--scenes", default=None,
+              help="Comma-separated scenes (default: conference, sponza, sibenik from RTECL_SCENES, the "
+                   "built-in foliage, and fairyforest and kitchen when present).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="reproduce", show_default=True,
+              help="Folder for results.jsonl, tables.md and the plots.")
+@click.option("--jobs", type=click.IntRange(1), default=1, show_default=True,
+              help="Configurations run in parallel processes.")
+@click.option("--quick", is_flag=True, help="Every run at a small resolution: a smoke test of the campaign.")
+@click.option("--spp", type=click.IntRange(1), default=16, show_default=True, help="AO rays per pixel.")
+@device_option
+def reproduce(scenes, out_dir, jobs, quick, spp, device):
+    """Run the whole study of SPEC §6 (resumable): results.jsonl, tables.md, plots."""
+    from rtecl.campaign import DEFAULT_SCENES, OPTIONAL_SCENES, reproduce as run_campaign
+    from rtecl.catalog import find_scene_file
+    from rtecl.device import runtime
+
+    runtime(device)  # an unknown device fails before any work
+    names = scenes.split(",") if scenes else list(DEFAULT_SCENES) + [
+        s for s in OPTIONAL_SCENES if find_scene_file(s)]
+    run_campaign(names, Path(out_dir), jobs=jobs, quick=quick, spp=spp, device=device, echo=click.echo)
+
+
 def main(argv=None):
     """Entry point: run the CLI, turning rtecl errors into one line and exit status 2."""
     try:

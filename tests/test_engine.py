@@ -64,7 +64,12 @@ def test_hits_equal_functional_kernels(rt, accel):
     rays[::4, 7] = 0.5  # some short rays
     any_hit = np.zeros(len(rays), bool)
     any_hit[1::3] = True
-    res, _ = engine_trace(Engine(img, rt), rays, any_hit)
+    res, frame = engine_trace(Engine(img, rt), rays, any_hit)
+    # A node test holds the traversal unit ceil(plane tests / 4) cycles: 1, 2, 3 for the B-KD
+    # tree, the node BVH and the child BVH; other passes one cycle.
+    c = frame.counters
+    extra = {"bkd": 0, "nbvh": 1, "cbvh": 2}[accel]
+    assert c["trav_busy_cycles"] == c["trav_passes"] + extra * c["node_fetches"]
     closest = Tracer(img, rt).trace(rays)
     occl = Tracer(img, rt).trace(rays, any_hit=True)
     c = ~any_hit

@@ -9,12 +9,12 @@ from rtecl.engine.config import CACHES, PACKET, EngineConfig
 from rtecl.errors import InputError
 
 SPEC = {
-    "threads": 64, "stack_entries": 32, "stack_spill": False, "trav_latency": 14,
+    "threads": 64, "stack_entries": 32, "stack_spill": False, "trav_latency": 14, "trav_planes_per_cycle": 4,
     "geom_latency": 36, "geom_cycles_per_ray": 2, "geom_skip_masked": False,
     "l1_node_kb": 32, "l1_node_ways": 4, "l1_node_line": 16,
     "l1_vertex_kb": 32, "l1_vertex_ways": 4, "l1_vertex_line": 16,
     "l2": False, "l2_kb": 1024, "l2_ways": 4, "l2_line": 64, "l2_latency": 100,
-    "mem_latency": 600, "clock_ghz": 2.0, "io_latency": 0, "treelets": False, "treelet_kb": 0,
+    "mem_latency": 600, "clock_ghz": 2.0, "io_latency": 0, "treelets": False, "ray_stack_entries": 64, "treelet_kb": 0,
     "treelet_pool": 0, "launch_cycles": 200_000,
     "queue_capacity": 1 << 20,
 }

@@ -20,9 +20,9 @@ CACHES = ("l1_node", "l1_vertex", "l2")
 # pass through a unit in the cycle it entered, which the pipeline model cannot express.
 _MINIMUM = {
     "threads": (1, "thread"), "stack_entries": (1, "stack entry"), "trav_latency": (1, "cycle"),
-    "geom_latency": (1, "cycle"), "geom_cycles_per_ray": (1, "cycle"), "l2_latency": (0, "cycles"),
+    "geom_latency": (1, "cycle"), "trav_planes_per_cycle": (1, "plane test"), "geom_cycles_per_ray": (1, "cycle"), "l2_latency": (0, "cycles"),
     "mem_latency": (0, "cycles"), "io_latency": (0, "cycles"), "launch_cycles": (1, "cycle"),
-    "queue_capacity": (256, "ray records"), "treelet_kb": (0, "kB"), "treelet_pool": (0, "ray records"),
+    "queue_capacity": (256, "ray records"), "treelet_kb": (0, "kB"), "ray_stack_entries": (1, "entry"), "treelet_pool": (0, "ray records"),
     **{f"{c}_kb": (1, "kB") for c in CACHES}, **{f"{c}_ways": (1, "way") for c in CACHES},
 }
 
@@ -47,6 +47,10 @@ class EngineConfig:
                                "memory traffic, instead of an error (spec: off)")
     trav_latency: int = _field(14, "cycles", "traversal unit pipeline latency; it accepts one "
                                "thread per cycle (spec: 14)")
+    trav_planes_per_cycle: int = _field(4, "plane tests", "ray-plane tests the traversal unit does "
+                                        "per cycle for a thread: a node of P plane tests holds its "
+                                        "issue slot ceil(P / this) cycles (B-KD node 4, node BVH 6, "
+                                        "child BVH 12: 1, 2, 3 cycles; spec: one B-KD thread per cycle)")
     geom_latency: int = _field(36, "cycles", "geometry unit latency (spec: 36)")
     geom_cycles_per_ray: int = _field(2, "cycles", "pipeline stages a ray occupies in the geometry "
                                       "unit, so a 4-ray thread takes 8 cycles (spec: 2)")
@@ -72,6 +76,9 @@ class EngineConfig:
                              "ahead of need, so loading costs bandwidth but no latency")
     treelets: bool = _field(False, "flag", "cut the tree into treelets with one ray queue each and "
                             "the lazy scheduler (SPEC §3; off)")
+    ray_stack_entries: int = _field(64, "entries", "treelets: entries of a ray's own stack of "
+                                    "deferred subtrees (12 B each; a ray defers every child outside "
+                                    "its treelet it overlaps; simulator choice: 64)")
     treelet_kb: int = _field(0, "kB", "treelet budget; 0: the L1 node cache size (spec default)")
     treelet_pool: int = _field(0, "ray records", "rays the treelet queues can hold at once; 0: as "
                                "many as the frame can have in flight (simulator choice)")

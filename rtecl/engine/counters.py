@@ -20,7 +20,7 @@ NAMES = (
     "treelet_rays_stored", "treelet_rays_loaded", "treelet_ray_bytes", "queue_switches",
     "switch_queue_sum",
     # units
-    "trav_passes", "node_fetches", "geom_passes", "triangle_tests",
+    "trav_passes", "trav_busy_cycles", "node_fetches", "geom_passes", "triangle_tests",
     # caches: requests, hits, requests merged into a fill in flight, misses; bytes delivered
     *(f"l1_node_{k}" for k in _CACHE), "l1_node_bytes",
     *(f"l1_vertex_{k}" for k in _CACHE), "l1_vertex_bytes",
@@ -33,7 +33,7 @@ NAMES = (
     # idle waiting for memory: it used the issue cycle but not the unit)
     "trav_idle_mem", "trav_idle_norays", "trav_idle_other",
     "geom_idle_mem", "geom_idle_norays", "geom_idle_other", "geom_busy_cycles",
-    "max_stack_depth",
+    "max_stack_depth", "max_ray_stack_depth",
 )
 INDEX = {name: i for i, name in enumerate(NAMES)}
 

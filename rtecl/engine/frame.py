@@ -73,7 +73,7 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
                     bar.update(len(results))
                 if stop == L.ENGINE_STOP_IDLE and engine.queued == 0 and not len(results):
                     break
-    counts = {k: v if k == "max_stack_depth" else v - before[k] for k, v in engine.counters().items()}
+    counts = {k: v if k.startswith("max_") else v - before[k] for k, v in engine.counters().items()}
     finished = int(np.count_nonzero(returned))
     if finished != submitted or counts["rays_finished"] != submitted or np.any(returned > 1):
         missing = np.flatnonzero((submitted_at >= 0) & (returned == 0))

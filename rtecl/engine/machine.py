@@ -27,6 +27,16 @@ class EngineStackOverflow(RteclError):
     """A thread needed more stack entries than the engine has (and spilling is off)."""
 
 
+#: Ray-plane tests of one node test (SPEC §2): a B-KD node bounds two children along one axis
+#: (4 planes), a node-BVH node tests its own box (6), a child-BVH node both children's (12).
+PLANE_TESTS = {L.Layout.BKD: 4, L.Layout.NBVH: 6, L.Layout.CBVH: 12}
+
+
+def node_cycles(layout: L.Layout, cfg: EngineConfig) -> int:
+    """Cycles a node test holds the traversal unit's issue slot."""
+    return -(-PLANE_TESTS[layout] // cfg.trav_planes_per_cycle)
+
+
 def _log2(n: int) -> int:
     return n.bit_length() - 1
 
@@ -49,8 +59,7 @@ class Engine:
             image, treelets = partition(image, cfg.treelet_bytes)
         self.image, self.treelets = image, treelets if cfg.treelets else None
         depth = int(image.header["max_depth"])
-        # A ray's own stack (treelets) holds at most one entry per level of the tree.
-        self.ray_stack = min(cfg.stack_entries, depth + 1)
+        self.ray_stack = cfg.ray_stack_entries
         self.pool_cap = (cfg.treelet_pool or pool_capacity or cfg.queue_capacity) if cfg.treelets else 1
         # With spilling the stack buffer holds the deepest path; the first stack_entries are on
         # chip, the rest is memory traffic.
@@ -118,6 +127,7 @@ class Engine:
             "IO_LAT": cfg.io_latency, "MEM_LAT": cfg.mem_latency, "L2": int(cfg.l2),
             "L2_LAT": cfg.l2_latency, "TRACE": int(trace),
             "TBITS": max(1, (cfg.threads - 1).bit_length()),  # bits of a thread index
+            "NODE_CYCLES": node_cycles(self.image.layout, cfg),
             "TREELETS": int(cfg.treelets), "RAY_STACK": self.ray_stack, "POOL_CAP": self.pool_cap,
             "SEG_P": self.seg_p,
         }

@@ -47,7 +47,7 @@ def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float) ->
         "sim_rays_per_host_s": rays / host_s if host_s else None,
         "sim_cycles_per_host_s": cycles / host_s if host_s else None,
         # Where the cycles went.
-        "trav_utilisation": c["trav_passes"] / cycles if cycles else None,
+        "trav_utilisation": c["trav_busy_cycles"] / cycles if cycles else None,
         "geom_utilisation": c["geom_busy_cycles"] / cycles if cycles else None,
         "mean_threads_occupied": (thread_cycles - c["tc_idle"]) / cycles if cycles else None,
         "trav_idle": {k: c[f"trav_idle_{k}"] / cycles if cycles else None for k in ("mem", "norays", "other")},
