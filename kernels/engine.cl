@@ -203,7 +203,14 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
                 return 0;
             }
         }
-        if (REF_KIND(ref) != REF_INNER) {  /* a popped leaf goes straight on to geometry */
+        if (REF_KIND(ref) == REF_EXIT) {  /* out of a bottom tree: the rays in world space */
+            for (int i = 0; i < 4; ++i) th->pre[i] = ray_prepare(th->ray[i]);
+            th->prim_base = 0u;
+            th->flags |= TF_POP;
+            th->unit = THREAD_TRAV;
+            th->ready = now + TRAV_LAT;
+            cnt[C_TC_TRAV_PIPE] += TRAV_LAT;
+        } else if (REF_KIND(ref) != REF_INNER) {  /* a leaf or an instance: on to geometry */
             th->unit = THREAD_GEOM;
             th->ready = now + TRAV_LAT;
             cnt[C_TC_TRAV_PIPE] += TRAV_LAT;
@@ -268,12 +275,55 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
     return overflow;
 }
 
+/* Two-level: the geometry unit fetches an instance's three matrix rows through the vertex
+ * cache, transforms the thread's rays into object space and sends it into the bottom tree, with
+ * an exit entry on its stack. Returns the cycles the unit is occupied, as geom_pass. */
+inline uint instance_pass(const Machine *m, __global EngineThread *th, __global StackEntry *stack,
+                          ulong now)
+{
+    __global ulong *cnt = m->cnt;
+    const uint index = REF_INDEX(th->ref);
+    if (!(th->flags & TF_FETCHED)) {
+        const uint addr = image_header(m->image)->inst_offset + index * (uint)sizeof(Instance);
+        ulong ready = now;
+        for (uint k = 0; k < 3; ++k) ready = max(ready, mem_request(m, 1, addr + 16u * k, now));
+        cnt[C_L1_VERTEX_BYTES] += 48;
+        if (ready > now) {
+            th->flags |= TF_FETCHED | TF_MEMWAIT;
+            th->ready = ready;
+            cnt[C_TC_GEOM_MEM] += ready - now;
+            cnt[C_GEOM_IDLE_MEM]++;
+            return 1u;
+        }
+    }
+    th->flags &= ~(TF_FETCHED | TF_MEMWAIT);
+    if (th->sp >= STACK_CAP || (!STACK_SPILL && th->sp >= STACK_ENTRIES)) {  /* as a push */
+        th->flags |= TF_OVERFLOW;
+        return 1u;
+    }
+    if (th->sp >= STACK_ENTRIES) cnt[C_STACK_SPILL_BYTES] += sizeof(StackEntry);
+    __global const Instance *inst = image_instance(m->image, index);
+    stack[th->sp++] = exit_entry();
+    for (int i = 0; i < 4; ++i) th->pre[i] = ray_prepare(instance_ray(inst, th->ray[i]));
+    th->prim_base = inst->prim_base;
+    th->ref = inst->root;
+    cnt[C_GEOM_PASSES]++;
+    cnt[C_INSTANCE_PASSES]++;
+    cnt[C_GEOM_BUSY_CYCLES] += GEOM_CYCLES;
+    th->unit = REF_KIND(th->ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;
+    th->ready = now + GEOM_LAT;
+    cnt[C_TC_GEOM_PIPE] += GEOM_LAT;
+    return GEOM_CYCLES;
+}
+
 /* One triangle of the thread's leaf for all 4 rays. Returns the cycles the unit is occupied:
  * GEOM_CYCLES (or 2 per active ray with GEOM_SKIP_MASKED), 1 after a miss (the issue cycle). */
-inline uint geom_pass(const Machine *m, __global EngineThread *th, ulong now)
+inline uint geom_pass(const Machine *m, __global EngineThread *th, __global StackEntry *stack,
+                      ulong now)
 {
     __global ulong *cnt = m->cnt;
     cnt[C_TC_GEOM_WAIT] += now - th->ready;
+    if (REF_KIND(th->ref) == REF_INSTANCE) return instance_pass(m, th, stack, now);
     uint first, count;
     accel_leaf(th->ref, &first, &count);
     const uint index = first + th->leaf_k;
@@ -302,9 +352,10 @@ inline uint geom_pass(const Machine *m, __global EngineThread *th, ulong now)
         RayPre p = th->pre[i];
         float t, u, v;
         cnt[C_TRIANGLE_TESTS]++;
+        const int prim = (int)th->prim_base + tri->prim;
         if (triangle_intersect(&p, tri, th->tmin[i], fmin(th->tmax[i], th->best_t[i]), &t, &u, &v) &&
-            hit_better(t, tri->prim, th->best_t[i], th->hit[i].prim)) {
-            th->hit[i] = (Hit){t, tri->prim, u, v};
+            hit_better(t, prim, th->best_t[i], th->hit[i].prim)) {
+            th->hit[i] = (Hit){t, prim, u, v};
             th->best_t[i] = t;
             th->far[i] = far_to_hit(th->far[i], t);
         }
@@ -365,6 +416,7 @@ inline void load_thread(const Machine *m, __global EngineThread *th, __global co
     th->flags = 0u;
     th->nrays = n;
     th->treelet = 0u;
+    th->prim_base = 0u;
     th->ready = now + IO_LAT;
     th->unit = !packet_active(near, far) ? THREAD_DONE
              : REF_KIND(ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;
@@ -434,6 +486,7 @@ inline void load_from_pool(const Machine *m, __global EngineThread *th, int tid,
     cnt[C_THREADS_LOADED]++;
     th->ref = MAKE_REF(REF_INNER, m->starts[t]);
     th->treelet = t;
+    th->prim_base = 0u;
     th->sp = 0u;
 #if ACCEL == 2
     /* A node-BVH treelet is entered at a sibling pair: the first, with the second pushed. */
@@ -670,7 +723,12 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         if (tg <= now) {
             const int i = (int)(heap_pop(h_geom, &n_geom) & TMASK);
             const uint was = threads[i].flags & TF_MEMWAIT;
-            S.geom_free = now + geom_pass(&m, threads + i, now);
+            S.geom_free = now + geom_pass(&m, threads + i, stacks + i * STACK_CAP, now);
+            if (threads[i].flags & TF_OVERFLOW) {
+                S.error_ray = threads[i].id[0];
+                stop = ENGINE_STOP_OVERFLOW;
+                break;
+            }
             n_mem += (threads[i].flags & TF_MEMWAIT) ? !was : -(int)(was != 0);
             REQUEUE(i);
         }

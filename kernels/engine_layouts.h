@@ -26,13 +26,14 @@ typedef struct { uint tag; uint pad; ulong stamp; ulong ready; } CacheWay;      
 #define TF_FETCHED 1u   /* the data of the next pass has arrived: no cache lookup */
 #define TF_MEMWAIT 2u   /* waiting for a cache fill */
 #define TF_POP 4u       /* the next traversal pass starts with a stack pop */
+#define TF_OVERFLOW 8u  /* no stack entry left for a bottom tree's exit entry */
 typedef struct {
     ulong ready; ulong since; uint unit; uint flags; uint ref; uint sp;
     uint leaf_k; uint nrays;
     uint id[4]; uint rflags[4];
     float tmin[4]; float tmax[4]; float near[4]; float far[4]; float best_t[4]; Hit hit[4];
     RayPre pre[4]; Ray ray[4];
-    uint treelet; uint psp[4]; uint pad;
+    uint treelet; uint psp[4]; uint prim_base;
 } EngineThread;                                                                       /* 560 B */
 
 #define ENGINE_STOP_LAUNCH 0u

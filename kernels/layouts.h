@@ -30,13 +30,18 @@ typedef struct {
 typedef struct {
     uint magic; uint layout; uint node_count; uint tri_count;
     uint node_offset; uint tri_offset; uint root; uint max_depth;
-    float lo[3]; uint pad0; float hi[3]; uint pad1;
+    float lo[3]; uint inst_offset; float hi[3]; uint inst_count;
 } ImageHeader;                                                                         /* 64 B */
 
-/* NodeRef: bits 31..30 kind, bits 29..0 index. */
+/* Two-level top-tree leaf: world-to-object rows, bottom root NodeRef, first file index. */
+typedef struct { float rows[3][4]; uint root; uint prim_base; uint pad[2]; } Instance;  /* 64 B */
+
+/* NodeRef: bits 31..30 kind, bits 29..0 index. REF_EXIT only marks, on a traversal stack, where
+ * a bottom tree's traversal ends and the world-space rays return. */
 #define REF_INNER    0u
 #define REF_TRIANGLE 1u
 #define REF_INSTANCE 2u
+#define REF_EXIT     3u
 #define REF_KIND(r)  ((r) >> 30)
 #define REF_INDEX(r) ((r) & 0x3FFFFFFFu)
 #define MAKE_REF(kind, index) (((uint)(kind) << 30) | (uint)(index))

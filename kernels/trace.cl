@@ -25,9 +25,12 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
     Hit best[PACKET];
     TraversalCounts c[PACKET];
     float best_t[PACKET], near[PACKET], far[PACKET], tmin[PACKET], tmax[PACKET];
+    Ray world[PACKET];
+    uint prim_base = 0u;  /* inside a bottom tree: the instance's first file index */
     for (int i = 0; i < PACKET; ++i) {
         const int real = base + i < n;
         const Ray r = rays[real ? base + i : base];
+        world[i] = r;
         p[i] = ray_prepare(r);
         best[i] = (Hit){INFINITY, -1, 0.0f, 0.0f};
         c[i] = (TraversalCounts){0u, 0u};
@@ -53,6 +56,18 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
                 if (sp == STACK_SIZE) { st = 1u; break; }
                 stack[sp++] = pushed;
             }
+        } else if (REF_KIND(ref) == REF_INSTANCE) {
+            /* Two-level: go on in the bottom tree with the rays in object space. */
+            __global const Instance *inst = image_instance(image, REF_INDEX(ref));
+            if (sp == STACK_SIZE) { st = 1u; break; }
+            stack[sp++] = exit_entry();
+            for (int i = 0; i < PACKET; ++i) p[i] = ray_prepare(instance_ray(inst, world[i]));
+            prim_base = inst->prim_base;
+            ref = inst->root;
+            action = STEP_DESCEND;
+        } else if (REF_KIND(ref) == REF_EXIT) {
+            for (int i = 0; i < PACKET; ++i) p[i] = ray_prepare(world[i]);
+            prim_base = 0u;
         } else {
             uint first, count;
             accel_leaf(ref, &first, &count);
@@ -62,9 +77,10 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
                     if (!(near[i] <= far[i])) continue;
                     float t, u, v;
                     c[i].tris++;
+                    const int prim = (int)prim_base + tri->prim;
                     if (triangle_intersect(&p[i], tri, tmin[i], fmin(tmax[i], best_t[i]), &t, &u, &v) &&
-                        hit_better(t, tri->prim, best_t[i], best[i].prim)) {
-                        best[i] = (Hit){t, tri->prim, u, v};
+                        hit_better(t, prim, best_t[i], best[i].prim)) {
+                        best[i] = (Hit){t, prim, u, v};
                         best_t[i] = t;
                         far[i] = far_to_hit(far[i], t);
                     }

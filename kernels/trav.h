@@ -106,6 +106,35 @@ inline __global const Triangle *image_triangles(__global const uchar *image)
     return (__global const Triangle *)(image + image_header(image)->tri_offset);
 }
 
+inline __global const Instance *image_instance(__global const uchar *image, uint index)
+{
+    return (__global const Instance *)(image + image_header(image)->inst_offset) + index;
+}
+
+/* A world ray in an instance's object space: o' = R [o 1], d' = R [d 0]. The direction is not
+ * renormalised, so a hit's t is the same in both spaces and intervals carry over unchanged. */
+inline Ray instance_ray(__global const Instance *inst, const Ray w)
+{
+    Ray r = w;
+    for (int a = 0; a < 3; ++a) {
+        r.org[a] = ((inst->rows[a][0] * w.org[0] + inst->rows[a][1] * w.org[1])
+                    + inst->rows[a][2] * w.org[2]) + inst->rows[a][3];
+        r.dir[a] = (inst->rows[a][0] * w.dir[0] + inst->rows[a][1] * w.dir[1])
+                   + inst->rows[a][2] * w.dir[2];
+    }
+    return r;
+}
+
+/* Pushed when a bottom tree is entered; popping it returns the rays to world space. Its
+ * interval is always active, so a pop never skips it. */
+inline StackEntry exit_entry(void)
+{
+    StackEntry e;
+    e.ref = MAKE_REF(REF_EXIT, 0u);
+    for (int i = 0; i < PACKET; ++i) { e.near[i] = -INFINITY; e.far[i] = INFINITY; }
+    return e;
+}
+
 /* Majority vote of the packet on which child comes first (one ray: that ray's order). */
 #define VOTE(cond) ((cond) ? 1 : -1)
 

@@ -23,7 +23,7 @@ from rtecl.loaders import SUFFIXES, load_mesh_file, split_suffix
 from rtecl.procedural import BUILTIN_SCENES, DEFAULT_SCENE
 from rtecl.scene import Instance, Scene
 
-_CACHE_VERSION = 1  # bump when the loader's output for the same file changes
+_CACHE_VERSION = 2  # bump when the loader's output for the same file changes
 
 
 def cache_dir() -> Path:
@@ -120,6 +120,10 @@ def _write_entry(entry: Path, scene: Scene) -> None:
         strings=np.array([scene.name, scene.source] + [i.mesh for i in inst], dtype=str),
         transforms=np.array([i.transform for i in inst], np.float64).reshape(-1, 4, 4),
         ranges=np.array([(i.first, i.count) for i in inst], np.int64).reshape(-1, 2),
+        object_names=np.array(list(scene.objects), dtype=str),
+        object_counts=np.array([len(t) for t in scene.objects.values()], np.int64),
+        object_triangles=(np.concatenate(list(scene.objects.values())) if scene.objects
+                          else np.zeros((0, 3, 3), np.float32)),
     )
     try:
         entry.parent.mkdir(parents=True, exist_ok=True)
@@ -138,5 +142,8 @@ def _read_entry(entry: Path) -> Scene:
             for m, t, r in zip(strings[2:], z["transforms"], z["ranges"])
         )
         input_triangles, dropped = (int(v) for v in z["meta"])
+        parts = np.split(z["object_triangles"], np.cumsum(z["object_counts"])[:-1]) if len(z["object_counts"]) else []
+        objects = {str(n): t for n, t in zip(z["object_names"], parts)}
         return Scene(name=strings[0], source=strings[1], triangles=z["triangles"], prim_ids=z["prim_ids"],
-                     input_triangles=input_triangles, dropped_degenerate=dropped, instances=instances)
+                     input_triangles=input_triangles, dropped_degenerate=dropped, instances=instances,
+                     objects=objects)

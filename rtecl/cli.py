@@ -14,7 +14,7 @@ import numpy as np
 
 from rtecl.errors import InputError, RteclError
 
-ACCEL_NAMES = ("bkd", "nbvh", "cbvh")
+ACCEL_NAMES = ("bkd", "nbvh", "cbvh", "bkd2")  # bkd2: the two-level B-KD tree
 
 
 def device_option(f):
@@ -130,6 +130,9 @@ def scene_info(name, accels, json_path, treelet_kb, bins, leaf_size, cache_dir, 
         report["accels"][a] = {**s.as_dict(), "params": img.params, "fits_device": fits}
         click.echo(f"{a:6} {s.nodes:>10,} {s.leaves:>10,} {s.max_depth:>6} "
                    f"{s.bytes / 2**20:>8.2f} {s.sah_cost:>9.2f} {s.build_s:>8.2f}  {'yes' if fits else 'NO'}")
+        if len(img.instances):  # two-level images have no treelets
+            click.echo(f"       {len(img.instances):,} instances of shared bottom trees")
+            continue
         tl = partition(img, treelet_kb * 1024)[1].summary()
         report["accels"][a]["treelets"] = tl
         if tl["treelets"]:

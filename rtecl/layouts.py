@@ -10,6 +10,7 @@ Acceleration-structure image (one flat byte buffer per built structure)::
     offset 0            ImageHeader (64 B)
     header.node_offset  node records (BKD_NODE 32 B, NBVH_NODE 32 B or CBVH_NODE 64 B), 64 B aligned
     header.tri_offset   TRIANGLE records (48 B) in leaf order, 64 B aligned
+    header.inst_offset  INSTANCE records (64 B) of a two-level image, 64 B aligned
 """
 
 from __future__ import annotations
@@ -90,14 +91,21 @@ NODE_DTYPES = {Layout.BKD: BKD_NODE, Layout.NBVH: NBVH_NODE, Layout.CBVH: CBVH_N
 
 #: Header of an acceleration-structure image (64 B). ``root`` is a NodeRef for the B-KD tree and a
 #: node index for the BVHs. ``lo``/``hi`` are the scene bounds (the B-KD tree clips rays to them).
+#: A two-level image (B-KD) has ``inst_count`` INSTANCE records at ``inst_offset``.
 IMAGE_HEADER = _dtype(
     [
         ("magic", U4), ("layout", U4), ("node_count", U4), ("tri_count", U4),
         ("node_offset", U4), ("tri_offset", U4), ("root", U4), ("max_depth", U4),
-        ("lo", F4, 3), ("pad0", U4), ("hi", F4, 3), ("pad1", U4),
+        ("lo", F4, 3), ("inst_offset", U4), ("hi", F4, 3), ("inst_count", U4),
     ],
     64,
 )
+
+#: A leaf of a two-level top tree that places a bottom tree (64 B): the world-to-object matrix
+#: as three 16 B rows (the geometry unit fetches them like three vertices), the bottom tree's
+#: root (a NodeRef), and the file index of the instance's first triangle (a hit's index is this
+#: plus the bottom triangle's own).
+INSTANCE = _dtype([("rows", F4, (3, 4)), ("root", U4), ("prim_base", U4), ("pad", U4, 2)], 64)
 
 # ---- the cycle-level engine (kernels/engine_layouts.h); a thread always carries 4 rays ----
 
@@ -133,7 +141,8 @@ CACHE_EMPTY = 0xFFFFFFFF
 #: next pass has arrived (no cache lookup), bit 1 waiting for memory, bit 2 a stack pop is due.
 #: ``since``: the cycle an idle thread became idle. Unused lanes have near > far. With treelets:
 #: ``treelet`` the one the thread traverses, ``psp`` each ray's own stack depth (its entries are
-#: in a TREELET_ENTRY buffer), ``ray`` the rays as loaded (to store them in a queue again).
+#: in a TREELET_ENTRY buffer), ``ray`` the rays as loaded (to store them in a queue again, and
+#: to return from a bottom tree). ``prim_base``: inside a bottom tree, its instance's first index.
 ENGINE_THREAD = _dtype(
     [
         ("ready", U8), ("since", U8), ("unit", U4), ("flags", U4), ("ref", U4), ("sp", U4),
@@ -142,7 +151,7 @@ ENGINE_THREAD = _dtype(
         ("tmin", F4, ENGINE_PACKET), ("tmax", F4, ENGINE_PACKET), ("near", F4, ENGINE_PACKET),
         ("far", F4, ENGINE_PACKET), ("best_t", F4, ENGINE_PACKET), ("hit", HIT, ENGINE_PACKET),
         ("pre", RAY_PRE, ENGINE_PACKET), ("ray", RAY, ENGINE_PACKET),
-        ("treelet", U4), ("psp", U4, ENGINE_PACKET), ("pad", U4),
+        ("treelet", U4), ("psp", U4, ENGINE_PACKET), ("prim_base", U4),
     ],
     8 * 2 + 4 * 6 + 16 * 2 + 16 * 5 + 64 + 192 + 128 + 24,
 )
@@ -189,6 +198,7 @@ C_STRUCTS = {
     "NbvhNode": NBVH_NODE,
     "CbvhNode": CBVH_NODE,
     "ImageHeader": IMAGE_HEADER,
+    "Instance": INSTANCE,
     "QueueRay": QUEUE_RAY,
     "Result": RESULT,
     "RayPre": RAY_PRE,
@@ -207,7 +217,7 @@ class NodeRef:
 
     INNER = 0  #: index of a BKD_NODE
     TRIANGLE = 1  #: index of a TRIANGLE record (a leaf holds exactly one)
-    INSTANCE = 2  #: reserved for the two-level hierarchy
+    INSTANCE = 2  #: index of an INSTANCE record (two-level top trees)
     KIND_SHIFT = 30
     INDEX_MASK = (1 << 30) - 1
 

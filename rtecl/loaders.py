@@ -220,7 +220,7 @@ def _check_ply_counts(path: Path, data: bytes, meshes: list) -> None:
 
 
 def _build_scene(path: Path, name: str, meshes: list) -> Scene:
-    instances, chunks, first = [], [], 0
+    instances, chunks, first, objects = [], [], 0, {}
     for geom_name, verts, faces, transform in meshes:
         finite = np.isfinite(verts).all(axis=1)
         if not finite.all():
@@ -232,14 +232,17 @@ def _build_scene(path: Path, name: str, meshes: list) -> Scene:
             continue
         world = verts @ transform[:3, :3].T + transform[:3, 3]
         chunks.append(world[faces])
+        objects.setdefault(str(geom_name), verts[faces].astype(np.float32))
         instances.append(Instance(mesh=str(geom_name), transform=transform.copy(), first=first, count=len(faces)))
         first += len(faces)
     if not chunks:
         raise InputError(f"{path}: the mesh has no triangles")
-    return scene_from_triangles(name, str(path), np.concatenate(chunks), instances, label=str(path))
+    return scene_from_triangles(name, str(path), np.concatenate(chunks), instances, label=str(path),
+                                objects=objects)
 
 
-def scene_from_triangles(name: str, source: str, triangles: np.ndarray, instances=(), label=None) -> Scene:
+def scene_from_triangles(name: str, source: str, triangles: np.ndarray, instances=(), label=None,
+                         objects=None) -> Scene:
     """A ``Scene`` of world-space triangles ((T, 3, 3), any float dtype) in input order.
 
     Casts to float32, drops the zero-area triangles (``degenerate``) and numbers the rest by their
@@ -262,6 +265,7 @@ def scene_from_triangles(name: str, source: str, triangles: np.ndarray, instance
         input_triangles=len(tris),
         dropped_degenerate=int(len(tris) - keep.sum()),
         instances=tuple(instances),
+        objects=dict(objects or {}),
     )
 
 

@@ -92,16 +92,18 @@ class _Builder:
     """Collects placed meshes into world triangles plus their ``Instance`` records."""
 
     def __init__(self):
-        self.chunks, self.instances, self.count = [], [], 0
+        self.chunks, self.instances, self.count, self.objects = [], [], 0, {}
 
     def place(self, mesh: str, local: np.ndarray, transform: np.ndarray | None = None) -> None:
         transform = np.eye(4) if transform is None else transform
+        self.objects.setdefault(mesh, np.asarray(local, np.float32))
         self.chunks.append(local @ transform[:3, :3].T + transform[:3, 3])
         self.instances.append(Instance(mesh=mesh, transform=transform, first=self.count, count=len(local)))
         self.count += len(local)
 
     def scene(self, name: str) -> Scene:
-        return scene_from_triangles(name, f"builtin:{name}", np.concatenate(self.chunks), self.instances)
+        return scene_from_triangles(name, f"builtin:{name}", np.concatenate(self.chunks), self.instances,
+                                    objects=self.objects)
 
 
 def _check_size(size: float) -> float:

@@ -39,6 +39,10 @@ class Scene:
     input_triangles: int
     dropped_degenerate: int
     instances: tuple = ()
+    #: Object-space triangles of every mesh an instance places, by mesh name: float32 (K, 3, 3)
+    #: in the mesh's own order (degenerate ones included). The two-level hierarchy builds its
+    #: shared bottom trees from these.
+    objects: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         t = self.triangles

@@ -12,16 +12,17 @@ from tqdm import tqdm
 from rtecl.accel import cache
 from rtecl.accel.bkd import build_bkd
 from rtecl.accel.bvh import build_cbvh, build_nbvh
+from rtecl.accel.twolevel import build_bkd2
 from rtecl.accel.image import AccelImage, BuildStats
 from rtecl.accel.params import BuildParams
 from rtecl.errors import InputError
 
 #: Builders by structure name; each takes (scene, params, *, on_level=None).
-ACCELS = {"bkd": build_bkd, "nbvh": build_nbvh, "cbvh": build_cbvh}
+ACCELS = {"bkd": build_bkd, "nbvh": build_nbvh, "cbvh": build_cbvh, "bkd2": build_bkd2}
 
 #: Most triangles a structure can address: a B-KD leaf ref holds a 30-bit triangle index, a BVH
 #: leaf ref a 26-bit first triangle and a 4-bit count (kernels/trav.h).
-MAX_TRIANGLES = {"bkd": 1 << 30, "nbvh": 1 << 26, "cbvh": 1 << 26}
+MAX_TRIANGLES = {"bkd": 1 << 30, "nbvh": 1 << 26, "cbvh": 1 << 26, "bkd2": 1 << 30}
 
 __all__ = ["ACCELS", "AccelImage", "BuildParams", "BuildStats", "build"]
 

@@ -14,7 +14,7 @@ from rtecl.accel.image import AccelImage
 
 #: Bump whenever the bytes a builder emits change for the same input (record layouts, node order,
 #: builder algorithm), so that stale cached images are never reused.
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 
 
 def cache_folder(cache_dir=None) -> Path:

@@ -29,7 +29,8 @@ class BuildStats:
 class AccelImage:
     """Header, node records and triangle records of one structure, plus its build statistics.
 
-    ``nodes`` has the layout's node dtype, ``triangles`` the TRIANGLE dtype in leaf order.
+    ``nodes`` has the layout's node dtype, ``triangles`` the TRIANGLE dtype in leaf order,
+    ``instances`` INSTANCE records (two-level images only).
     ``params`` are the builder parameters it was built with (part of the cache key).
     """
 
@@ -39,9 +40,11 @@ class AccelImage:
     triangles: np.ndarray
     stats: BuildStats
     params: dict
+    instances: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, L.INSTANCE))
 
     @staticmethod
-    def assemble(layout, nodes, triangles, root, max_depth, lo, hi, stats, params) -> "AccelImage":
+    def assemble(layout, nodes, triangles, root, max_depth, lo, hi, stats, params,
+                 instances=None) -> "AccelImage":
         """Fill in the header (offsets, counts) for node and triangle records."""
         layout = L.Layout(layout)
         if nodes.dtype != L.NODE_DTYPES[layout] or triangles.dtype != L.TRIANGLE:
@@ -57,13 +60,16 @@ class AccelImage:
         h["max_depth"] = max_depth
         h["lo"] = lo
         h["hi"] = hi
-        total = L.align_up(int(h["tri_offset"]) + triangles.nbytes)
+        instances = np.zeros(0, L.INSTANCE) if instances is None else instances
+        h["inst_offset"] = L.align_up(int(h["tri_offset"]) + triangles.nbytes)
+        h["inst_count"] = len(instances)
+        total = L.align_up(int(h["inst_offset"]) + instances.nbytes)
         stats = dataclasses.replace(stats, bytes=total)
-        return AccelImage(layout, h, nodes, triangles, stats, dict(params))
+        return AccelImage(layout, h, nodes, triangles, stats, dict(params), instances)
 
     @property
     def nbytes(self) -> int:
-        return L.align_up(int(self.header["tri_offset"]) + self.triangles.nbytes)
+        return L.align_up(int(self.header["inst_offset"]) + self.instances.nbytes)
 
     def to_bytes(self) -> np.ndarray:
         """The image as one uint8 array: what the device buffer holds, byte for byte."""
@@ -72,6 +78,8 @@ class AccelImage:
         no, to = int(self.header["node_offset"]), int(self.header["tri_offset"])
         buf[no : no + self.nodes.nbytes] = self.nodes.view(np.uint8).reshape(-1)
         buf[to : to + self.triangles.nbytes] = self.triangles.view(np.uint8).reshape(-1)
+        io = int(self.header["inst_offset"])
+        buf[io : io + self.instances.nbytes] = self.instances.view(np.uint8).reshape(-1)
         return buf
 
     @staticmethod
@@ -88,7 +96,9 @@ class AccelImage:
         tris = np.frombuffer(
             buf[to : to + int(h["tri_count"]) * L.TRIANGLE.itemsize].tobytes(), L.TRIANGLE
         )
-        return AccelImage(layout, np.array(h), nodes.copy(), tris.copy(), stats, dict(params))
+        io = int(h["inst_offset"])
+        inst = np.frombuffer(buf[io : io + int(h["inst_count"]) * L.INSTANCE.itemsize].tobytes(), L.INSTANCE)
+        return AccelImage(layout, np.array(h), nodes.copy(), tris.copy(), stats, dict(params), inst.copy())
 
     def save(self, path) -> None:
         """Write the image to an ``.npz`` (no pickles)."""

@@ -132,6 +132,8 @@ def _depths(parent: np.ndarray) -> np.ndarray:
 
 def partition(image: AccelImage, budget_bytes: int) -> tuple[AccelImage, Treelets]:
     """Cut ``image`` into treelets of at most ``budget_bytes``; return the re-laid image."""
+    if len(image.instances):
+        raise ValueError("treelets of a two-level image are not supported: use the flat B-KD tree")
     node_size = image.nodes.dtype.itemsize
     unit_size = 2 * node_size if image.layout == L.Layout.NBVH else node_size
     if budget_bytes < unit_size:

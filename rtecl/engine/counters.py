@@ -20,7 +20,8 @@ NAMES = (
     "treelet_rays_stored", "treelet_rays_loaded", "treelet_ray_bytes", "queue_switches",
     "switch_queue_sum",
     # units
-    "trav_passes", "trav_busy_cycles", "node_fetches", "geom_passes", "triangle_tests",
+    "trav_passes", "trav_busy_cycles", "node_fetches", "geom_passes", "instance_passes",
+    "triangle_tests",
     # caches: requests, hits, requests merged into a fill in flight, misses; bytes delivered
     *(f"l1_node_{k}" for k in _CACHE), "l1_node_bytes",
     *(f"l1_vertex_{k}" for k in _CACHE), "l1_vertex_bytes",

@@ -20,7 +20,7 @@ from rtecl.accel.treelets import Treelets, partition
 from rtecl.device import Runtime
 from rtecl.engine import counters
 from rtecl.engine.config import EngineConfig
-from rtecl.errors import RteclError
+from rtecl.errors import InputError, RteclError
 
 
 class EngineStackOverflow(RteclError):
@@ -55,6 +55,9 @@ class Engine:
                  trace_capacity: int = 0, treelets: Treelets | None = None, pool_capacity: int = 0):
         self.rt = rt
         self.config = cfg = config or EngineConfig()
+        if cfg.treelets and len(image.instances):
+            raise InputError("treelets with a two-level hierarchy (bkd2) are not supported: "
+                             "use --accel bkd with --treelets, or bkd2 without")
         if cfg.treelets and treelets is None:
             image, treelets = partition(image, cfg.treelet_bytes)
         self.image, self.treelets = image, treelets if cfg.treelets else None

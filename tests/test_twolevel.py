@@ -1,0 +1,87 @@
+"""The two-level B-KD tree: shared bottom trees, hits equal to the flattened scene's, the engine
+equal to the functional kernels, matrix rows fetched through the vertex cache."""
+
+import numpy as np
+import pytest
+import trimesh
+
+import raygen
+from rtecl.accel import build
+from rtecl.engine import EngineConfig
+from rtecl.engine.frame import run_frame
+from rtecl.engine.machine import Engine
+from rtecl.errors import InputError
+from rtecl.loaders import load_mesh_file
+from rtecl.procedural import BUILTIN_SCENES
+from rtecl.trace import Tracer
+from test_engine import RayList
+
+
+@pytest.fixture(scope="module")
+def forest():
+    return BUILTIN_SCENES["foliage"](0.05)
+
+
+def _compare(rt, scene, rays):
+    flat, two = Tracer(build(scene, "bkd"), rt).trace(rays), Tracer(build(scene, "bkd2"), rt).trace(rays)
+    assert (flat.hit == two.hit).mean() >= 0.9999
+    both = flat.hit & two.hit
+    # Rays transformed into object space round differently: t agrees to 1e-4 of the distance (or
+    # of a thousandth of the scene, for hits next to the origin) on all but grazing hits, to 1e-3
+    # on all.
+    scale = np.maximum(flat.t, 1e-3 * scene.diagonal)
+    with np.errstate(invalid="ignore"):  # inf - inf on misses
+        err = np.where(both, np.abs(flat.t - two.t) / scale, 0.0)
+    assert (err <= 1e-4).mean() >= 0.9999 and err.max() <= 1e-3
+    assert np.all((flat.prim == two.prim) | (both & (err <= 1e-3)))
+    a, b = Tracer(build(scene, "bkd"), rt).trace(rays, any_hit=True), Tracer(build(scene, "bkd2"), rt).trace(rays, any_hit=True)
+    assert (a.hit == b.hit).mean() >= 0.9999
+    return flat, two
+
+
+def test_forest_shares_bottom_trees_and_hits_like_the_flat_scene(rt, forest):
+    img = build(forest, "bkd2")
+    assert len(img.instances) == 40 and len(img.triangles) < forest.triangle_count / 5
+    assert set(np.unique(img.instances["prim_base"])) == {i.first for i in forest.instances if i.mesh.startswith("tree")}
+    lo, hi = forest.bounds
+    rays = raygen.random_rays(100_000, lo, hi, np.random.default_rng(1))
+    flat, _ = _compare(rt, forest, rays)
+    assert flat.hit.mean() > 0.2
+
+
+def test_gltf_instances(rt, tmp_path):
+    box = trimesh.creation.icosphere(subdivisions=2)
+    scene = trimesh.Scene()
+    scene.add_geometry(box, geom_name="ball", node_name="n0")
+    for i, x in enumerate([3.0, 6.0], start=1):
+        m = np.eye(4)
+        m[:3, :3] *= 0.5 + i * 0.25
+        m[:3, 3] = (x, 0.5 * i, 0)
+        scene.graph.update(frame_to=f"n{i}", matrix=m, geometry="ball")
+    path = tmp_path / "balls.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    sc = load_mesh_file(path)
+    img = build(sc, "bkd2")
+    assert len(img.instances) == 3 and len(img.triangles) == len(box.faces)
+    lo, hi = sc.bounds
+    _compare(rt, sc, raygen.random_rays(20_000, lo - 1, hi + 1, np.random.default_rng(2)))
+
+
+def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest):
+    img = build(forest, "bkd2")
+    lo, hi = forest.bounds
+    rays = raygen.random_rays(4000, lo, hi, np.random.default_rng(3))
+    sh = RayList(rays, np.zeros(len(rays), bool))
+    frame = run_frame(Engine(img, rt), sh)
+    ref = Tracer(img, rt).trace(rays)
+    for f in ("t", "prim", "u", "v"):
+        np.testing.assert_array_equal(sh.results["hit"][f], getattr(ref, f))
+    c = frame.counters
+    assert c["instance_passes"] > 0
+    # Every geometry pass, triangle or instance, makes three 16 B requests to the vertex cache.
+    assert c["l1_vertex_access"] == 3 * c["geom_passes"]
+
+
+def test_two_level_refuses_treelets(rt, forest):
+    with pytest.raises(InputError, match="two-level"):
+        Engine(build(forest, "bkd2"), rt, EngineConfig(treelets=True))
