@@ -36,7 +36,8 @@ def _cell(rec, key, fmt, scale, published):
 
 
 def _column(rec):
-    return f"{rec['accel']} {rec['shader'][:4]}. L2 {'on' if rec['l2'] else 'off'}"
+    shader = "cont." if rec["shader"] == "continuation" else rec["shader"]
+    return f"{rec['accel']} {shader} L2 {'on' if rec['l2'] else 'off'}"
 
 
 def format_tables(records: list[dict]) -> str:
