@@ -56,18 +56,18 @@ def run_key(run: Run, scene_hash: str, width: int, height: int, spp: int, config
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
-def _plan(run: Run, quick: bool):
-    """Scene, camera and engine configuration of a run."""
+def _camera(scene, quick: bool):
+    """The scene's camera preset, at the quick resolution in quick mode."""
     from rtecl.camera import camera_for
-    from rtecl.catalog import load_scene
+
+    cam = camera_for(scene)
+    return dataclasses.replace(cam, width=QUICK_SIZE[0], height=QUICK_SIZE[1]) if quick else cam
+
+
+def _config(run: Run):
     from rtecl.engine import EngineConfig
 
-    sc = load_scene(run.scene)
-    cam = camera_for(sc)
-    if quick:
-        cam = dataclasses.replace(cam, width=QUICK_SIZE[0], height=QUICK_SIZE[1])
-    cfg = EngineConfig(l2=run.l2, treelets=run.treelets)
-    return sc, cam, cfg
+    return EngineConfig(l2=run.l2, treelets=run.treelets)
 
 
 def execute(run: Run, quick: bool, spp: int, device: str | None) -> dict:
@@ -77,7 +77,10 @@ def execute(run: Run, quick: bool, spp: int, device: str | None) -> dict:
     from rtecl.engine import simulate
     from rtecl.host.ao import AOParams
 
-    sc, cam, cfg = _plan(run, quick)
+    from rtecl.catalog import load_scene
+
+    sc = load_scene(run.scene)
+    cam, cfg = _camera(sc, quick), _config(run)
     img = build(sc, run.accel)
     rec = simulate(sc, img, runtime(device), cam, AOParams(spp=spp), cfg, shader=run.shader).record
     rec["scene_hash"] = sc.digest()
@@ -118,10 +121,9 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
             skipped.append(name)
             echo(f"skipping scene {name}: {e}")
             continue
-        cam = _plan(Run(name, "bkd", "tail", False, False), quick)[1]
+        cam, digest = _camera(sc, quick), sc.digest()
         for run in runs_for(name):
-            cfg = _plan(run, quick)[2]
-            key = run_key(run, sc.digest(), cam.width, cam.height, spp, cfg.as_dict())
+            key = run_key(run, digest, cam.width, cam.height, spp, _config(run).as_dict())
             planned.add(key)
             if key not in done:
                 todo.append(run)
