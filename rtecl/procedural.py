@@ -294,6 +294,45 @@ def foliage(size: float = 1.0) -> Scene:
     return b.scene("foliage")
 
 
+# ---------------------------------------------------------------- city (many instances)
+
+CITY_BLOCK = 12.0  # metres from one building's lot to the next
+
+
+def _building(h: float, rng: np.random.Generator) -> np.ndarray:
+    """A tower of setback boxes on an 8 x 8 m lot with rows of thin window ledges."""
+    parts, lo, top = [], np.array([-4.0, 0.0, -4.0]), 0.0
+    for _ in range(rng.integers(2, 5)):
+        height = rng.uniform(6.0, 18.0)
+        hi = np.array([-lo[0], top + height, -lo[2]])
+        parts.append(_box((lo[0], top, lo[2]), hi, h))
+        # Ledges: thin slabs around the box every 3 m (thin, long triangles).
+        for y in np.arange(top + 3.0, top + height - 0.5, 3.0):
+            parts.append(_box((lo[0] - 0.15, y, lo[2] - 0.15), (hi[0] + 0.15, y + 0.08, hi[2] + 0.15), h * 4))
+        top += height
+        lo = lo * rng.uniform(0.6, 0.85)
+    return np.concatenate(parts)
+
+
+def city(size: float = 1.0) -> Scene:
+    """A city grid: 5 building meshes placed 400 times (20 x 20 lots, rotated by quarter turns)
+    on a ground plane. The many-instances case of the two-level hierarchy: about 140k
+    triangles flattened at size 1 (the tessellation is finer with size), of which the shared
+    bottom trees hold under 2%."""
+    size = _check_size(size)
+    h = 3.0 / math.sqrt(size)
+    rng = np.random.default_rng(11)
+    variants = [_building(h, rng) for _ in range(5)]
+    b = _Builder()
+    half = 10 * CITY_BLOCK
+    b.place("ground", _quad((-half, 0, -half), (0, 0, 2 * half), (2 * half, 0, 0), half))
+    for i, (gx, gz) in enumerate(np.ndindex(20, 20)):
+        x, z = (gx - 9.5) * CITY_BLOCK, (gz - 9.5) * CITY_BLOCK
+        k = int(rng.integers(len(variants)))
+        b.place(f"building{k}", variants[k], _rot_y(float(rng.integers(4)) * np.pi / 2, (x, 0.0, z)))
+    return b.scene("city")
+
+
 # ---------------------------------------------------------------- tiny test scenes
 
 
@@ -377,5 +416,5 @@ def cube(size: float = 1.0) -> Scene:
     return b.scene("cube")
 
 
-BUILTIN_SCENES = {"room": room, "foliage": foliage, "tiny": tiny, "sphere": sphere, "cube": cube}
+BUILTIN_SCENES = {"room": room, "foliage": foliage, "city": city, "tiny": tiny, "sphere": sphere, "cube": cube}
 DEFAULT_SCENE = "room"
