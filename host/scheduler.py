@@ -3,7 +3,8 @@
 This is the reference. The engine runs the same rule inside its kernel (``kernels/engine.cl``,
 ``load_treelet``), because a host round trip per decision would cost a kernel launch each, and
 tests check every decision the kernel made against ``choose`` here on the queue sizes it saw.
-A new scheduler is a class here with its rule mirrored in the kernel under its ``kernel_id``.
+A new scheduler is a class here with its rule mirrored in the kernel under its ``kernel_id``;
+``EngineConfig.scheduler`` picks one by name.
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@
  * Build-time parameters (-D, from rtecl.engine.config): ACCEL, NODE_CYCLES, THREADS, STACK_ENTRIES,
  * STACK_CAP (entries per thread in the stack buffer), STACK_SPILL, TRAV_LAT, GEOM_LAT,
  * GEOM_CYCLES, GEOM_CYCLES_PER_RAY, GEOM_SKIP_MASKED, IO_LAT, MEM_LAT, L1N_SETS/WAYS/SHIFT, L1V_SETS/WAYS/SHIFT, L2, L2_SETS/WAYS/SHIFT,
- * L2_LAT, TRACE, TBITS, TREELETS (with SEG_P, RAY_STACK, POOL_CAP), and the counter indices C_*
+ * L2_LAT, TRACE, TBITS, TREELETS (with SEG_P, RAY_STACK, POOL_CAP, SCHEDULER: the kernel_id of
+ * a host/scheduler.py class), and the counter indices C_*
  * of rtecl.engine.counters. */
 #define PACKET 4
 #define STACK_SPACE __global
@@ -423,6 +424,9 @@ inline void load_thread(const Machine *m, __global EngineThread *th, __global co
 }
 
 #if TREELETS
+#if SCHEDULER != 0
+#error "only the lazy scheduler (0) has a kernel implementation"
+#endif
 /* The lazy scheduler's tournament: leaf t holds size << 32 | ~t, so the root is the largest
  * queue, ties to the lowest treelet (host/scheduler.py LazyScheduler is the reference). */
 inline void seg_set(__global ulong *seg, uint t, uint size)

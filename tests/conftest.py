@@ -1,4 +1,4 @@
-"""Shared fixtures: the OpenCL runtime under test and the benchmark scene folder."""
+"""Shared fixtures: the OpenCL runtime under test, an isolated cache, the benchmark scene folder."""
 
 import os
 from pathlib import Path
@@ -15,12 +15,6 @@ def rt():
     from rtecl.device import runtime
 
     return runtime(os.environ.get("RTECL_DEVICE"))
-
-
-def scene_folder() -> Path:
-    """First folder of RTECL_SCENES, else ../shared/scenes next to the repository."""
-    env = os.environ.get("RTECL_SCENES")
-    return Path(env.split(os.pathsep)[0]) if env else SHARED_SCENES
 
 
 @pytest.fixture(autouse=True)

@@ -241,7 +241,7 @@ def test_bvhs_share_one_tree(scene):
 def test_nbvh_children_adjacent_in_pair_preorder():
     img = ACCELS["nbvh"](_random(300), BuildParams())
     # Pair preorder: a depth-first walk that allocates both children on visiting a node.
-    expected, nxt, stack = {0: 0}, 1, [0]
+    nxt, stack = 1, [0]
     while stack:
         i = stack.pop()
         meta, index = int(img.nodes[i]["meta"]), int(img.nodes[i]["index"])

@@ -82,10 +82,6 @@ def test_hits_equal_functional_kernels(rt, accel):
     assert (closest.prim[c] >= 0).mean() > 0.5
 
 
-def _trace_config(**kw):
-    return EngineConfig(**kw)
-
-
 @pytest.mark.parametrize("kw", [
     dict(),
     dict(l1_node_kb=1, l1_vertex_kb=1, l1_node_ways=1, l1_vertex_ways=2),

@@ -14,7 +14,7 @@ SPEC = {
     "l1_node_kb": 32, "l1_node_ways": 4, "l1_node_line": 16,
     "l1_vertex_kb": 32, "l1_vertex_ways": 4, "l1_vertex_line": 16,
     "l2": False, "l2_kb": 1024, "l2_ways": 4, "l2_line": 64, "l2_latency": 100,
-    "mem_latency": 600, "clock_ghz": 2.0, "io_latency": 0, "treelets": False, "ray_stack_entries": 64, "treelet_kb": 0,
+    "mem_latency": 600, "clock_ghz": 2.0, "io_latency": 0, "treelets": False, "ray_stack_entries": 64, "scheduler": "lazy", "treelet_kb": 0,
     "treelet_pool": 0, "launch_cycles": 200_000,
     "queue_capacity": 1 << 20,
 }
@@ -170,5 +170,10 @@ def test_every_field_documented():
     rows = EngineConfig.fields_help()
     assert len(rows) == len(fields)
     assert rows[0] == ("threads", "int", 64, "threads", fields[0].metadata["help"])
-    assert {r[1] for r in rows} == {"int", "bool", "float"}
+    assert {r[1] for r in rows} == {"int", "bool", "float", "str"}
     assert set(CACHES) == {"l1_node", "l1_vertex", "l2"}
+
+
+def test_unknown_scheduler():
+    with pytest.raises(InputError, match="scheduler='busiest'.*lazy"):
+        EngineConfig(scheduler="busiest")

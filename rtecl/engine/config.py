@@ -79,6 +79,8 @@ class EngineConfig:
     ray_stack_entries: int = _field(64, "entries", "treelets: entries of a ray's own stack of "
                                     "deferred subtrees (12 B each; a ray defers every child outside "
                                     "its treelet it overlaps; simulator choice: 64)")
+    scheduler: str = _field("lazy", "name", "treelet scheduler (host/scheduler.py SCHEDULERS; "
+                            "spec: lazy)")
     treelet_kb: int = _field(0, "kB", "treelet budget; 0: the L1 node cache size (spec default)")
     treelet_pool: int = _field(0, "ray records", "rays the treelet queues can hold at once; 0: as "
                                "many as the frame can have in flight (simulator choice)")
@@ -94,6 +96,11 @@ class EngineConfig:
                 raise InputError(f"engine config: {f.name}={value!r}: expected true or false")
             if f.type is int and (isinstance(value, bool) or not isinstance(value, int)):
                 raise InputError(f"engine config: {f.name}={value!r}: expected an integer")
+        from rtecl.host.scheduler import SCHEDULERS
+
+        if self.scheduler not in SCHEDULERS:
+            raise InputError(f"engine config: scheduler={self.scheduler!r}: expected one of "
+                             f"{', '.join(SCHEDULERS)}")
         c = self.clock_ghz
         if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c <= 0:
             raise InputError(f"engine config: clock_ghz={c!r}: expected a positive finite number")

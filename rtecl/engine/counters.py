@@ -36,7 +36,6 @@ NAMES = (
     "geom_idle_mem", "geom_idle_norays", "geom_idle_other", "geom_busy_cycles",
     "max_stack_depth", "max_ray_stack_depth",
 )
-INDEX = {name: i for i, name in enumerate(NAMES)}
 
 
 def defines() -> tuple[tuple[str, str], ...]:

@@ -21,6 +21,7 @@ from rtecl.device import Runtime
 from rtecl.engine import counters
 from rtecl.engine.config import EngineConfig
 from rtecl.errors import InputError, RteclError
+from rtecl.host.scheduler import SCHEDULERS
 
 
 class EngineStackOverflow(RteclError):
@@ -131,6 +132,7 @@ class Engine:
             "L2_LAT": cfg.l2_latency, "TRACE": int(trace),
             "TBITS": max(1, (cfg.threads - 1).bit_length()),  # bits of a thread index
             "NODE_CYCLES": node_cycles(self.image.layout, cfg),
+            "SCHEDULER": SCHEDULERS[cfg.scheduler].kernel_id,
             "TREELETS": int(cfg.treelets), "RAY_STACK": self.ray_stack, "POOL_CAP": self.pool_cap,
             "SEG_P": self.seg_p,
         }
