@@ -93,8 +93,18 @@ def format_column(rec: dict) -> str:
     for label, key, fmt in ROWS:
         v = rec.get(key)
         lines.append(f"{label:30} {'-' if v is None else fmt.format(v)}")
-    idle = rec.get("trav_idle") or {}
-    if idle:
-        lines.append(f"{'traversal idle: mem/no rays/other':30} "
-                     + " / ".join(f"{(idle[k] or 0):.1%}" for k in ("mem", "norays", "other")))
+    for unit in ("trav", "geom"):
+        idle = rec.get(f"{unit}_idle") or {}
+        if idle:
+            name = "traversal" if unit == "trav" else "geometry"
+            lines.append(f"{name + ' idle: mem/no rays/other':34} "
+                         + " / ".join(f"{(idle[k] or 0):.1%}" for k in ("mem", "norays", "other")))
+    tt = rec.get("thread_time") or {}
+    if tt:
+        lines.append("thread time: " + ", ".join(
+            f"{label} {(tt[k] or 0):.1%}" for k, label in (
+                ("idle", "no ray"), ("trav_pipe", "in traversal"), ("geom_pipe", "in geometry"),
+                ("trav_mem", "memory (traversal)"), ("geom_mem", "memory (geometry)"),
+                ("trav_wait", "waiting for the busy traversal unit"),
+                ("geom_wait", "waiting for the busy geometry unit"))))
     return "\n".join(lines)
