@@ -4,13 +4,13 @@
 #define RTECL_BKD_H
 #include "trav.h"
 
-inline __global const BkdNode *bkd_node(__global const uchar *image, uint ref)
+ALWAYS_INLINE __global const BkdNode *bkd_node(__global const uchar *image, uint ref)
 {
     return (__global const BkdNode *)(image + image_header(image)->node_offset) + REF_INDEX(ref);
 }
 
 /* A B-KD node bounds only one axis, so rays start clipped to the scene box. */
-inline uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
     __global const ImageHeader *h = image_header(image);
@@ -18,7 +18,7 @@ inline uint accel_root(__global const uchar *image, const RayPre p[PACKET],
     return h->root;
 }
 
-inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry *pushed)
 {
     __global const BkdNode *n = bkd_node(image, *ref);
@@ -38,7 +38,7 @@ inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint 
                          ref, near, far, pushed);
 }
 
-inline void accel_leaf(uint ref, uint *first, uint *count)
+ALWAYS_INLINE void accel_leaf(uint ref, uint *first, uint *count)
 {
     *first = REF_INDEX(ref);
     *count = 1;

@@ -4,13 +4,13 @@
 #define RTECL_CBVH_H
 #include "trav.h"
 
-inline __global const CbvhNode *cbvh_node(__global const uchar *image, uint ref)
+ALWAYS_INLINE __global const CbvhNode *cbvh_node(__global const uchar *image, uint ref)
 {
     return (__global const CbvhNode *)(image + image_header(image)->node_offset) + REF_INDEX(ref);
 }
 
 /* Child boxes are tested below the root, so the root's own box (the scene's) is tested here. */
-inline uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
     __global const ImageHeader *h = image_header(image);
@@ -19,12 +19,12 @@ inline uint accel_root(__global const uchar *image, const RayPre p[PACKET],
 }
 
 /* A child with count 0 and ref 0 would point at the root: it marks an empty child. */
-inline uint cbvh_child_ref(uint ref, uint count)
+ALWAYS_INLINE uint cbvh_child_ref(uint ref, uint count)
 {
     return count ? MAKE_LEAF_RANGE(ref, count) : MAKE_REF(REF_INNER, ref);
 }
 
-inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry *pushed)
 {
     __global const CbvhNode *n = cbvh_node(image, *ref);
@@ -45,7 +45,7 @@ inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint 
                          n0, f0, n1, f1, votes > 0, ref, near, far, pushed);
 }
 
-inline void accel_leaf(uint ref, uint *first, uint *count)
+ALWAYS_INLINE void accel_leaf(uint ref, uint *first, uint *count)
 {
     unpack_leaf_range(ref, first, count);
 }

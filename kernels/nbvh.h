@@ -4,19 +4,19 @@
 #define RTECL_NBVH_H
 #include "trav.h"
 
-inline __global const NbvhNode *nbvh_node(__global const uchar *image, uint ref)
+ALWAYS_INLINE __global const NbvhNode *nbvh_node(__global const uchar *image, uint ref)
 {
     return (__global const NbvhNode *)(image + image_header(image)->node_offset) + REF_INDEX(ref);
 }
 
 /* The root node tests its own box, so rays start with their own [tmin, tmax]. */
-inline uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
     return MAKE_REF(REF_INNER, image_header(image)->root);
 }
 
-inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry *pushed)
 {
     __global const NbvhNode *n = nbvh_node(image, *ref);
@@ -40,7 +40,7 @@ inline int accel_step(__global const uchar *image, const RayPre p[PACKET], uint 
     return STEP_PUSH;
 }
 
-inline void accel_leaf(uint ref, uint *first, uint *count)
+ALWAYS_INLINE void accel_leaf(uint ref, uint *first, uint *count)
 {
     unpack_leaf_range(ref, first, count);
 }

@@ -6,6 +6,10 @@
 /* No fused multiply-adds: results must be bit-identical to the numpy reference and across runs. */
 #pragma OPENCL FP_CONTRACT OFF
 
+/* The traversal and intersection functions are small and hot; PoCL left some of them as calls
+ * (passing the rays' arrays through memory), which measured 10-15% slower. */
+#define ALWAYS_INLINE inline __attribute__((always_inline))
+
 /* Far ends of slab intervals grow by 2*gamma(3) (pbrt's bound on the rounding of a slab t),
  * so a ray that truly crosses a box is never culled by one ulp. */
 #define SLAB_FAR_GROW 1.00000036f
@@ -18,7 +22,7 @@ typedef struct {
     float sx, sy, sz;
 } RayPre;
 
-inline RayPre ray_prepare(const Ray r)
+ALWAYS_INLINE RayPre ray_prepare(const Ray r)
 {
     RayPre p;
     for (int a = 0; a < 3; ++a) {
@@ -39,7 +43,7 @@ inline RayPre ray_prepare(const Ray r)
 }
 
 /* Clip [*near, *far] by the slab [lo, hi] along axis a. */
-inline void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, float *far)
+ALWAYS_INLINE void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, float *far)
 {
     float t0 = (lo - p->org[a]) * p->invd[a];
     float t1 = (hi - p->org[a]) * p->invd[a];
@@ -52,18 +56,18 @@ inline void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, f
 /* The far end of an interval once a hit at t is known. Grown like a slab's far end: a node's
  * computed near end may round past the t of a triangle inside it, and a triangle at the same
  * t must still be tested so that the tie goes to the smaller index whatever the visit order. */
-inline float far_to_hit(float far, float t)
+ALWAYS_INLINE float far_to_hit(float far, float t)
 {
     return fmin(far, t + fabs(t) * (SLAB_FAR_GROW - 1.0f));
 }
 
 /* Clip [*near, *far] by an axis-aligned box. */
-inline void box_clip(const RayPre *p, const float lo[3], const float hi[3], float *near, float *far)
+ALWAYS_INLINE void box_clip(const RayPre *p, const float lo[3], const float hi[3], float *near, float *far)
 {
     for (int a = 0; a < 3; ++a) slab_clip(p, a, lo[a], hi[a], near, far);
 }
 
-inline void box_clip_g(const RayPre *p, __global const float *lo, __global const float *hi,
+ALWAYS_INLINE void box_clip_g(const RayPre *p, __global const float *lo, __global const float *hi,
                        float *near, float *far)
 {
     for (int a = 0; a < 3; ++a) slab_clip(p, a, lo[a], hi[a], near, far);

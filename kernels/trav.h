@@ -37,20 +37,20 @@ typedef struct { uint ref; float near[PACKET]; float far[PACKET]; } StackEntry;
 #define MAKE_LEAF_RANGE(first, count) \
     MAKE_REF(REF_TRIANGLE, ((uint)(first) << LEAF_COUNT_BITS) | ((uint)(count) - 1u))
 
-inline void unpack_leaf_range(uint ref, uint *first, uint *count)
+ALWAYS_INLINE void unpack_leaf_range(uint ref, uint *first, uint *count)
 {
     *first = REF_INDEX(ref) >> LEAF_COUNT_BITS;
     *count = (REF_INDEX(ref) & ((1u << LEAF_COUNT_BITS) - 1u)) + 1u;
 }
 
-inline int packet_active(const float near[PACKET], const float far[PACKET])
+ALWAYS_INLINE int packet_active(const float near[PACKET], const float far[PACKET])
 {
     int any = 0;
     for (int i = 0; i < PACKET; ++i) any |= near[i] <= far[i];
     return any;
 }
 
-inline void load_entry(uint r, const float n[PACKET], const float f[PACKET],
+ALWAYS_INLINE void load_entry(uint r, const float n[PACKET], const float f[PACKET],
                        uint *ref, float near[PACKET], float far[PACKET])
 {
     *ref = r;
@@ -59,7 +59,7 @@ inline void load_entry(uint r, const float n[PACKET], const float f[PACKET],
 
 /* The common decision of a two-child node: visit neither (pop), the one child some ray enters,
  * or both: the first as chosen by the caller (second_first), the other pushed. */
-inline int step_children(uint ref0, uint ref1,
+ALWAYS_INLINE int step_children(uint ref0, uint ref1,
                          const float n0[PACKET], const float f0[PACKET],
                          const float n1[PACKET], const float f1[PACKET], int second_first,
                          uint *ref, float near[PACKET], float far[PACKET], StackEntry *pushed)
@@ -82,7 +82,7 @@ inline int step_children(uint ref0, uint ref1,
 
 /* Pop entries until one still has an active ray after clipping to the hits found so far.
  * Returns 0 when the stack is empty: the thread's rays are finished. */
-inline int stack_pop(STACK_SPACE StackEntry *stack, int *sp, const float best_t[PACKET],
+ALWAYS_INLINE int stack_pop(STACK_SPACE StackEntry *stack, int *sp, const float best_t[PACKET],
                      uint *ref, float near[PACKET], float far[PACKET])
 {
     while (*sp > 0) {
@@ -96,24 +96,24 @@ inline int stack_pop(STACK_SPACE StackEntry *stack, int *sp, const float best_t[
     return 0;
 }
 
-inline __global const ImageHeader *image_header(__global const uchar *image)
+ALWAYS_INLINE __global const ImageHeader *image_header(__global const uchar *image)
 {
     return (__global const ImageHeader *)image;
 }
 
-inline __global const Triangle *image_triangles(__global const uchar *image)
+ALWAYS_INLINE __global const Triangle *image_triangles(__global const uchar *image)
 {
     return (__global const Triangle *)(image + image_header(image)->tri_offset);
 }
 
-inline __global const Instance *image_instance(__global const uchar *image, uint index)
+ALWAYS_INLINE __global const Instance *image_instance(__global const uchar *image, uint index)
 {
     return (__global const Instance *)(image + image_header(image)->inst_offset) + index;
 }
 
 /* A world ray in an instance's object space: o' = R [o 1], d' = R [d 0]. The direction is not
  * renormalised, so a hit's t is the same in both spaces and intervals carry over unchanged. */
-inline Ray instance_ray(__global const Instance *inst, const Ray w)
+ALWAYS_INLINE Ray instance_ray(__global const Instance *inst, const Ray w)
 {
     Ray r = w;
     for (int a = 0; a < 3; ++a) {
@@ -127,7 +127,7 @@ inline Ray instance_ray(__global const Instance *inst, const Ray w)
 
 /* Pushed when a bottom tree is entered; popping it returns the rays to world space. Its
  * interval is always active, so a pop never skips it. */
-inline StackEntry exit_entry(void)
+ALWAYS_INLINE StackEntry exit_entry(void)
 {
     StackEntry e;
     e.ref = MAKE_REF(REF_EXIT, 0u);

@@ -9,7 +9,7 @@
 #endif
 
 /* 1 if the ray hits within [tmin, tmax]; then *t, *u (weight of v1), *v (weight of v2). */
-inline int triangle_intersect(const RayPre *p, __global const Triangle *tri,
+ALWAYS_INLINE int triangle_intersect(const RayPre *p, __global const Triangle *tri,
                               float tmin, float tmax, float *t, float *u, float *v)
 {
     float A[3], B[3], C[3];
@@ -48,7 +48,7 @@ inline int triangle_intersect(const RayPre *p, __global const Triangle *tri,
 
 /* Closest-hit order: nearer first, equal distances broken by the smaller file index, so that the
  * result does not depend on the order in which a traversal meets the triangles. */
-inline int hit_better(float t, int prim, float best_t, int best_prim)
+ALWAYS_INLINE int hit_better(float t, int prim, float best_t, int best_prim)
 {
     return t < best_t || (t == best_t && (uint)prim < (uint)best_prim);
 }
