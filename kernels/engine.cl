@@ -167,7 +167,7 @@ inline int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
     for (int i = 0; i < 4; ++i) {
         if (!(near[i] <= far[i])) continue;
         if (th->psp[i] >= RAY_STACK) return 1;
-        m->pstacks[(tid * 4 + i) * RAY_STACK + th->psp[i]++] = (TreeletEntry){ref, near[i], far[i]};
+        m->pstacks[(tid * 4 + i) * RAY_STACK + th->psp[i]++] = (TreeletEntry){ref, near[i], far[i], th->inst[i]};
         m->cnt[C_MAX_RAY_STACK_DEPTH] = max(m->cnt[C_MAX_RAY_STACK_DEPTH], (ulong)th->psp[i]);
     }
     return 0;
@@ -205,8 +205,7 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
             }
         }
         if (REF_KIND(ref) == REF_EXIT) {  /* out of a bottom tree: the rays in world space */
-            for (int i = 0; i < 4; ++i) th->pre[i] = ray_prepare(th->ray[i]);
-            th->prim_base = 0u;
+            for (int i = 0; i < 4; ++i) { th->pre[i] = ray_prepare(th->ray[i]); th->inst[i] = 0u; }
             th->flags |= TF_POP;
             th->unit = THREAD_TRAV;
             th->ready = now + TRAV_LAT;
@@ -278,9 +277,11 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
 
 /* Two-level: the geometry unit fetches an instance's three matrix rows through the vertex
  * cache, transforms the thread's rays into object space and sends it into the bottom tree, with
- * an exit entry on its stack. Returns the cycles the unit is occupied, as geom_pass. */
-inline uint instance_pass(const Machine *m, __global EngineThread *th, __global StackEntry *stack,
-                          ulong now)
+ * an exit entry on its stack. With treelets the bottom tree is always another treelet: each ray
+ * keeps its root on its own stack, marked with the instance, and is transformed again when it
+ * is loaded from that treelet's queue. Returns the cycles the unit is occupied, as geom_pass. */
+inline uint instance_pass(const Machine *m, __global EngineThread *th, int tid,
+                          __global StackEntry *stack, ulong now)
 {
     __global ulong *cnt = m->cnt;
     const uint index = REF_INDEX(th->ref);
@@ -298,20 +299,36 @@ inline uint instance_pass(const Machine *m, __global EngineThread *th, __global 
         }
     }
     th->flags &= ~(TF_FETCHED | TF_MEMWAIT);
+    __global const Instance *inst = image_instance(m->image, index);
+#if TREELETS
+    float near[4], far[4];
+    for (int i = 0; i < 4; ++i) { near[i] = th->near[i]; far[i] = th->far[i]; }
+    for (int i = 0; i < 4; ++i) th->inst[i] = index + 1u;  /* the space of the deferred entries */
+    const int full = defer(m, th, tid, inst->root, near, far);
+    for (int i = 0; i < 4; ++i) th->inst[i] = 0u;
+    if (full) {
+        th->flags |= TF_OVERFLOW;
+        return 1u;
+    }
+    th->flags |= TF_POP;
+    th->unit = THREAD_TRAV;
+#else
     if (th->sp >= STACK_CAP || (!STACK_SPILL && th->sp >= STACK_ENTRIES)) {  /* as a push */
         th->flags |= TF_OVERFLOW;
         return 1u;
     }
     if (th->sp >= STACK_ENTRIES) cnt[C_STACK_SPILL_BYTES] += sizeof(StackEntry);
-    __global const Instance *inst = image_instance(m->image, index);
     stack[th->sp++] = exit_entry();
-    for (int i = 0; i < 4; ++i) th->pre[i] = ray_prepare(instance_ray(inst, th->ray[i]));
-    th->prim_base = inst->prim_base;
+    for (int i = 0; i < 4; ++i) {
+        th->pre[i] = ray_prepare(instance_ray(inst, th->ray[i]));
+        th->inst[i] = index + 1u;
+    }
     th->ref = inst->root;
+    th->unit = REF_KIND(th->ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;
+#endif
     cnt[C_GEOM_PASSES]++;
     cnt[C_INSTANCE_PASSES]++;
     cnt[C_GEOM_BUSY_CYCLES] += GEOM_CYCLES;
-    th->unit = REF_KIND(th->ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;
     th->ready = now + GEOM_LAT;
     cnt[C_TC_GEOM_PIPE] += GEOM_LAT;
     return GEOM_CYCLES;
@@ -319,12 +336,12 @@ inline uint instance_pass(const Machine *m, __global EngineThread *th, __global 
 
 /* One triangle of the thread's leaf for all 4 rays. Returns the cycles the unit is occupied:
  * GEOM_CYCLES (or 2 per active ray with GEOM_SKIP_MASKED), 1 after a miss (the issue cycle). */
-inline uint geom_pass(const Machine *m, __global EngineThread *th, __global StackEntry *stack,
-                      ulong now)
+inline uint geom_pass(const Machine *m, __global EngineThread *th, int tid,
+                      __global StackEntry *stack, ulong now)
 {
     __global ulong *cnt = m->cnt;
     cnt[C_TC_GEOM_WAIT] += now - th->ready;
-    if (REF_KIND(th->ref) == REF_INSTANCE) return instance_pass(m, th, stack, now);
+    if (REF_KIND(th->ref) == REF_INSTANCE) return instance_pass(m, th, tid, stack, now);
     uint first, count;
     accel_leaf(th->ref, &first, &count);
     const uint index = first + th->leaf_k;
@@ -353,7 +370,8 @@ inline uint geom_pass(const Machine *m, __global EngineThread *th, __global Stac
         RayPre p = th->pre[i];
         float t, u, v;
         cnt[C_TRIANGLE_TESTS]++;
-        const int prim = (int)th->prim_base + tri->prim;
+        const uint base = th->inst[i] ? image_instance(m->image, th->inst[i] - 1u)->prim_base : 0u;
+        const int prim = (int)base + tri->prim;
         if (triangle_intersect(&p, tri, th->tmin[i], fmin(th->tmax[i], th->best_t[i]), &t, &u, &v) &&
             hit_better(t, prim, th->best_t[i], th->hit[i].prim)) {
             th->hit[i] = (Hit){t, prim, u, v};
@@ -417,7 +435,7 @@ inline void load_thread(const Machine *m, __global EngineThread *th, __global co
     th->flags = 0u;
     th->nrays = n;
     th->treelet = 0u;
-    th->prim_base = 0u;
+    for (int i = 0; i < 4; ++i) th->inst[i] = 0u;
     th->ready = now + IO_LAT;
     th->unit = !packet_active(near, far) ? THREAD_DONE
              : REF_KIND(ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;
@@ -461,7 +479,6 @@ inline void load_from_pool(const Machine *m, __global EngineThread *th, int tid,
             q->head = rec.next;
             m->pool[r].next = S->pool_free;
             S->pool_free = r;
-            th->pre[i] = ray_prepare(rec.ray);
             th->ray[i] = rec.ray;
             th->id[i] = rec.id;
             th->rflags[i] = rec.flags;
@@ -473,11 +490,15 @@ inline void load_from_pool(const Machine *m, __global EngineThread *th, int tid,
             for (uint k = 0; k < rec.sp; ++k) own[k] = m->pool_stack[r * RAY_STACK + k];
             const TreeletEntry e = own[rec.sp - 1u];
             th->psp[i] = rec.sp - 1u;
+            /* The ray resumes in the space of its entry (world, or an instance's). */
+            th->inst[i] = e.inst;
+            th->pre[i] = ray_prepare(e.inst ? instance_ray(image_instance(m->image, e.inst - 1u), rec.ray)
+                                            : rec.ray);
             th->near[i] = e.near;
             th->far[i] = far_to_hit(e.far, rec.hit.t);
             cnt[C_TREELET_RAY_BYTES] += sizeof(TreeletRay) + rec.sp * sizeof(TreeletEntry);
         } else {
-            th->id[i] = 0u; th->rflags[i] = 0u; th->psp[i] = 0u;
+            th->id[i] = 0u; th->rflags[i] = 0u; th->psp[i] = 0u; th->inst[i] = 0u;
             th->near[i] = 1.0f; th->far[i] = 0.0f; th->best_t[i] = INFINITY;
             th->hit[i] = (Hit){INFINITY, -1, 0.0f, 0.0f};
         }
@@ -490,7 +511,6 @@ inline void load_from_pool(const Machine *m, __global EngineThread *th, int tid,
     cnt[C_THREADS_LOADED]++;
     th->ref = MAKE_REF(REF_INNER, m->starts[t]);
     th->treelet = t;
-    th->prim_base = 0u;
     th->sp = 0u;
 #if ACCEL == 2
     /* A node-BVH treelet is entered at a sibling pair: the first, with the second pushed. */
@@ -727,7 +747,7 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         if (tg <= now) {
             const int i = (int)(heap_pop(h_geom, &n_geom) & TMASK);
             const uint was = threads[i].flags & TF_MEMWAIT;
-            S.geom_free = now + geom_pass(&m, threads + i, stacks + i * STACK_CAP, now);
+            S.geom_free = now + geom_pass(&m, threads + i, i, stacks + i * STACK_CAP, now);
             if (threads[i].flags & TF_OVERFLOW) {
                 S.error_ray = threads[i].id[0];
                 stop = ENGINE_STOP_OVERFLOW;

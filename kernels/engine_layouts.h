@@ -33,8 +33,8 @@ typedef struct {
     uint id[4]; uint rflags[4];
     float tmin[4]; float tmax[4]; float near[4]; float far[4]; float best_t[4]; Hit hit[4];
     RayPre pre[4]; Ray ray[4];
-    uint treelet; uint psp[4]; uint prim_base;
-} EngineThread;                                                                       /* 560 B */
+    uint treelet; uint psp[4]; uint inst[4]; uint pad;
+} EngineThread;                                                                       /* 576 B */
 
 #define ENGINE_STOP_LAUNCH 0u
 #define ENGINE_STOP_IDLE 1u
@@ -51,7 +51,7 @@ typedef struct {
     uint pool_queued; uint pad;
 } EngineState;                                                                        /* 88 B */
 
-typedef struct { uint ref; float near; float far; } TreeletEntry;                     /* 12 B */
+typedef struct { uint ref; float near; float far; uint inst; } TreeletEntry;          /* 16 B */
 #define LIST_END 0xFFFFFFFFu
 typedef struct { Ray ray; uint id; uint flags; Hit hit; uint sp; uint next; } TreeletRay; /* 64 B */
 typedef struct { uint head; uint tail; uint size; uint pad; } TreeletQueue;           /* 16 B */

@@ -142,7 +142,7 @@ CACHE_EMPTY = 0xFFFFFFFF
 #: ``since``: the cycle an idle thread became idle. Unused lanes have near > far. With treelets:
 #: ``treelet`` the one the thread traverses, ``psp`` each ray's own stack depth (its entries are
 #: in a TREELET_ENTRY buffer), ``ray`` the rays as loaded (to store them in a queue again, and
-#: to return from a bottom tree). ``prim_base``: inside a bottom tree, its instance's first index.
+#: to return from a bottom tree). ``inst``: per ray, 0 in world space, k + 1 inside instance k.
 ENGINE_THREAD = _dtype(
     [
         ("ready", U8), ("since", U8), ("unit", U4), ("flags", U4), ("ref", U4), ("sp", U4),
@@ -151,14 +151,15 @@ ENGINE_THREAD = _dtype(
         ("tmin", F4, ENGINE_PACKET), ("tmax", F4, ENGINE_PACKET), ("near", F4, ENGINE_PACKET),
         ("far", F4, ENGINE_PACKET), ("best_t", F4, ENGINE_PACKET), ("hit", HIT, ENGINE_PACKET),
         ("pre", RAY_PRE, ENGINE_PACKET), ("ray", RAY, ENGINE_PACKET),
-        ("treelet", U4), ("psp", U4, ENGINE_PACKET), ("prim_base", U4),
+        ("treelet", U4), ("psp", U4, ENGINE_PACKET), ("inst", U4, ENGINE_PACKET), ("pad", U4),
     ],
-    8 * 2 + 4 * 6 + 16 * 2 + 16 * 5 + 64 + 192 + 128 + 24,
+    8 * 2 + 4 * 6 + 16 * 2 + 16 * 5 + 64 + 192 + 128 + 40,
 )
 THREAD_IDLE, THREAD_TRAV, THREAD_GEOM, THREAD_DONE = 0, 1, 2, 3
 
-#: A deferred subtree on a ray's own stack (12 B): a treelet root and the ray's interval.
-TREELET_ENTRY = _dtype([("ref", U4), ("near", F4), ("far", F4)], 12)
+#: A deferred subtree on a ray's own stack (16 B): a treelet root, the ray's interval, and the
+#: space the ray is in there (0 world, k + 1 instance k of a two-level image).
+TREELET_ENTRY = _dtype([("ref", U4), ("near", F4), ("far", F4), ("inst", U4)], 16)
 
 #: A ray waiting in a treelet's queue (64 B + its stack entries, stored beside it): the ray,
 #: its id and flags, its hit so far, its stack depth, and the next record in the queue (a linked

@@ -10,7 +10,6 @@ from rtecl.accel import build
 from rtecl.engine import EngineConfig
 from rtecl.engine.frame import run_frame
 from rtecl.engine.machine import Engine
-from rtecl.errors import InputError
 from rtecl.loaders import load_mesh_file
 from rtecl.procedural import BUILTIN_SCENES
 from rtecl.trace import Tracer
@@ -90,6 +89,21 @@ def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest):
     assert c["l1_vertex_access"] == 3 * c["geom_passes"]
 
 
-def test_two_level_refuses_treelets(rt, forest):
-    with pytest.raises(InputError, match="two-level"):
-        Engine(build(forest, "bkd2"), rt, EngineConfig(treelets=True))
+def test_engine_with_treelets_on_two_levels(rt, forest):
+    img = build(forest, "bkd2")
+    lo, hi = forest.bounds
+    rays = raygen.random_rays(4000, lo, hi, np.random.default_rng(6))
+    any_hit = np.zeros(len(rays), bool)
+    any_hit[::4] = True
+    plain, tl = RayList(rays, any_hit), RayList(rays, any_hit)
+    run_frame(Engine(img, rt), plain)
+    eng = Engine(img, rt, EngineConfig(treelets=True, treelet_kb=1), pool_capacity=len(rays))
+    frame = run_frame(eng, tl)
+    c = ~any_hit
+    for f in ("t", "prim", "u", "v"):
+        np.testing.assert_array_equal(tl.results["hit"][f][c], plain.results["hit"][f][c])
+    np.testing.assert_array_equal(tl.results["hit"]["prim"][any_hit] >= 0, plain.results["hit"]["prim"][any_hit] >= 0)
+    k = frame.counters
+    assert k["instance_passes"] > 0 and k["queue_switches"] > 10 and eng.queued == 0
+    # Bottom roots are treelet roots: the partition re-laid the instances' root refs with them.
+    assert set(np.unique(eng.image.instances["root"])) <= set(eng.treelets.starts[:-1].tolist())

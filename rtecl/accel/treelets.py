@@ -13,7 +13,8 @@ The same code serves all three structures through their *units*: a node for the 
 the child BVH, a sibling pair for the node BVH (its children must stay adjacent). Treelets are
 numbered in the order they are created (treelet 0 holds the root); nodes keep their depth-first
 order inside a treelet. Every ray enters a treelet at its root: an edge from one treelet into
-another always ends at a treelet root.
+another always ends at a treelet root. The bottom trees of a two-level image have no parent
+node: each roots treelets of its own, and an instance's bottom root is always another treelet.
 """
 
 from __future__ import annotations
@@ -72,6 +73,12 @@ def _units(image: AccelImage):
     lo = np.empty((n, 3), np.float64)
     hi = np.empty((n, 3), np.float64)
     lo[0], hi[0] = image.header["lo"], image.header["hi"]
+    if len(image.instances):
+        # Bottom-tree roots of a two-level image have no parent node; their subtrees start from
+        # a box around every triangle (only relative areas inside a subtree matter).
+        t = image.triangles
+        corners = np.concatenate([t["v0"], t["v1"], t["v2"]])
+        lo[1:], hi[1:] = corners.min(axis=0), corners.max(axis=0)
     if layout == L.Layout.NBVH:
         inner = np.flatnonzero((nodes["meta"] >> 2) == 0)
         first = nodes["index"][inner].astype(np.int64)
@@ -132,8 +139,6 @@ def _depths(parent: np.ndarray) -> np.ndarray:
 
 def partition(image: AccelImage, budget_bytes: int) -> tuple[AccelImage, Treelets]:
     """Cut ``image`` into treelets of at most ``budget_bytes``; return the re-laid image."""
-    if len(image.instances):
-        raise ValueError("treelets of a two-level image are not supported: use the flat B-KD tree")
     node_size = image.nodes.dtype.itemsize
     unit_size = 2 * node_size if image.layout == L.Layout.NBVH else node_size
     if budget_bytes < unit_size:
@@ -178,9 +183,13 @@ def partition(image: AccelImage, budget_bytes: int) -> tuple[AccelImage, Treelet
     nodes = _remap(image, new_index)[new_order]
     starts = np.searchsorted(node_treelet[new_order], np.arange(next_id + 1))
     params = {**image.params, "treelet_bytes": budget_bytes}
+    instances = image.instances.copy()
+    inner_root = L.NodeRef.kind(instances["root"]) == L.NodeRef.INNER
+    instances["root"][inner_root] = L.NodeRef.make_inner(new_index[L.NodeRef.index(instances["root"][inner_root])])
     relaid = AccelImage.assemble(image.layout, nodes, image.triangles, root=int(image.header["root"]),
                                  max_depth=int(image.header["max_depth"]), lo=image.header["lo"],
-                                 hi=image.header["hi"], stats=image.stats, params=params)
+                                 hi=image.header["hi"], stats=image.stats, params=params,
+                                 instances=instances)
     return relaid, Treelets(budget_bytes, starts.astype(np.int64), node_size, rounds)
 
 

@@ -1,7 +1,7 @@
 """Two-level B-KD tree (SPEC §2): a top tree whose leaves hold a triangle or an instance, a
 world-to-object matrix and a pointer to a bottom tree shared by every instance of a mesh.
 
-Rule: a mesh that two or more instances place gets one bottom tree (built from its object-space
+Rule: a mesh that two or more instances place (with two or more triangles) gets one bottom tree (built from its object-space
 triangles) and each of its instances becomes one top-tree leaf; everything else (meshes placed
 once, geometry without instances) is triangles of the top tree. The top tree is built by the same
 binned SAH over triangles and instance boxes (an instance is charged as one leaf). A hit's index
@@ -30,9 +30,11 @@ BOX_PAD = 1e-5
 
 
 def shared_meshes(scene: Scene) -> list[str]:
-    """Meshes placed by two or more instances whose object-space triangles the scene has."""
+    """Meshes placed by two or more instances whose object-space triangles the scene has (at
+    least two of non-zero area, so that every bottom tree has an inner root node)."""
     uses = collections.Counter(i.mesh for i in scene.instances)
-    return [m for m, k in uses.items() if k >= 2 and m in scene.objects]
+    return [m for m, k in uses.items() if k >= 2 and m in scene.objects
+            and int((~degenerate(scene.objects[m])).sum()) >= 2]
 
 
 def _bottom(name: str, tris: np.ndarray, params: BuildParams) -> AccelImage:

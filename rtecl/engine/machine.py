@@ -56,9 +56,6 @@ class Engine:
                  trace_capacity: int = 0, treelets: Treelets | None = None, pool_capacity: int = 0):
         self.rt = rt
         self.config = cfg = config or EngineConfig()
-        if cfg.treelets and len(image.instances):
-            raise InputError("treelets with a two-level hierarchy (bkd2) are not supported: "
-                             "use --accel bkd with --treelets, or bkd2 without")
         if cfg.treelets and treelets is None:
             image, treelets = partition(image, cfg.treelet_bytes)
         self.image, self.treelets = image, treelets if cfg.treelets else None
