@@ -240,3 +240,23 @@ def test_lost_rays_fail_loudly(rt):
 
 def test_shader_names():
     assert set(SHADERS) == {"tail", "continuation"}
+
+
+@pytest.mark.parametrize("treelets", [False, True])
+def test_small_ring_gives_the_same_frame(rt, treelets):
+    # A ring of 256 records makes the host refill it many times per frame; the engine stops
+    # without advancing time while it waits. Without treelets nothing changes but the number of
+    # launches. With treelets a refill stop also lets the host shade the results waiting, a
+    # little earlier than a full ring would (within a launch): on this tiny frame figures agree
+    # to 2%.
+    sc = BUILTIN_SCENES["room"](0.02)
+    big, *_ = _frame(rt, sc, "tail", treelets=treelets)
+    small, *_ = _frame(rt, sc, "tail", treelets=treelets, queue_capacity=256)
+    a, b = dict(big.record["counters"]), dict(small.record["counters"])
+    assert b.pop("launches") > a.pop("launches")
+    np.testing.assert_array_equal(big.image, small.image)
+    if not treelets:
+        assert a == b
+    for key in ("cycles", "l1_hit_nodes", "l1_hit_vertices", "latency_cycles", "throughput_mrays"):
+        assert small.record[key] == pytest.approx(big.record[key], rel=0.02), key
+    assert a["rays_finished"] == b["rays_finished"]
