@@ -144,14 +144,26 @@ inline ulong fetch_node(const Machine *m, uint ref, ulong now)
     return ready;
 }
 
-/* Fetch a triangle's three 16 B vertices through the L1 vertex cache (SPEC §1.3). */
-inline ulong fetch_triangle(const Machine *m, uint index, ulong now)
+/* Three 16 B requests through the L1 vertex cache: a triangle's vertices or an instance's
+ * matrix rows (SPEC §1.3); returns when all three are there. */
+inline ulong fetch_rows(const Machine *m, uint addr, ulong now)
 {
-    const uint addr = image_header(m->image)->tri_offset + index * (uint)sizeof(Triangle);
     ulong ready = now;
     for (uint k = 0; k < 3; ++k) ready = max(ready, mem_request(m, 1, addr + 16u * k, now));
-    m->cnt[C_L1_VERTEX_BYTES] += sizeof(Triangle);
+    m->cnt[C_L1_VERTEX_BYTES] += 48;
     return ready;
+}
+
+/* A geometry issue whose rows are not all there: the thread leaves the unit until `ready`,
+ * having used only the issue cycle. 0 if they are there. */
+inline int geom_miss(const Machine *m, __global EngineThread *th, ulong ready, ulong now)
+{
+    if (ready <= now) return 0;
+    th->flags |= TF_FETCHED | TF_MEMWAIT;
+    th->ready = ready;
+    m->cnt[C_TC_GEOM_MEM] += ready - now;
+    m->cnt[C_GEOM_IDLE_MEM]++;
+    return 1;
 }
 
 #if TREELETS
@@ -160,14 +172,15 @@ inline int outside(uint ref, uint lo, uint hi)
     return REF_KIND(ref) == REF_INNER && (REF_INDEX(ref) < lo || REF_INDEX(ref) >= hi);
 }
 
-/* Each ray active in [near, far] keeps the subtree `ref` on its own stack; 1 on overflow. */
+/* Each ray active in [near, far] keeps the subtree `ref` on its own stack, in the space
+ * `space[i]` (0 world, k + 1 instance k); 1 on overflow. */
 inline int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
-                 const float near[4], const float far[4])
+                 const float near[4], const float far[4], const uint space[4])
 {
     for (int i = 0; i < 4; ++i) {
         if (!(near[i] <= far[i])) continue;
         if (th->psp[i] >= RAY_STACK) return 1;
-        m->pstacks[(tid * 4 + i) * RAY_STACK + th->psp[i]++] = (TreeletEntry){ref, near[i], far[i], th->inst[i]};
+        m->pstacks[(tid * 4 + i) * RAY_STACK + th->psp[i]++] = (TreeletEntry){ref, near[i], far[i], space[i]};
         m->cnt[C_MAX_RAY_STACK_DEPTH] = max(m->cnt[C_MAX_RAY_STACK_DEPTH], (ulong)th->psp[i]);
     }
     return 0;
@@ -239,20 +252,22 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
      * stack and resumes it from that treelet's queue. The farther child is kept first, so
      * that the nearer one is resumed first. */
     const uint lo = m->starts[th->treelet], hi = m->starts[th->treelet + 1];
+    uint space[4];
+    for (int i = 0; i < 4; ++i) space[i] = th->inst[i];
 #if ACCEL == 2
     /* Node-BVH siblings stay together (a treelet root is a pair): one entry for the pair, its
      * first node; both children carry the parent's interval. */
     if (push && outside(pushed.ref, lo, hi)) {
-        if (defer(m, th, tid, min(ref, pushed.ref), near, far)) return 2;
+        if (defer(m, th, tid, min(ref, pushed.ref), near, far, space)) return 2;
         push = go = 0;
     }
 #endif
     if (push && outside(pushed.ref, lo, hi)) {
-        if (defer(m, th, tid, pushed.ref, pushed.near, pushed.far)) return 2;
+        if (defer(m, th, tid, pushed.ref, pushed.near, pushed.far, space)) return 2;
         push = 0;
     }
     if (go && outside(ref, lo, hi)) {
-        if (defer(m, th, tid, ref, near, far)) return 2;
+        if (defer(m, th, tid, ref, near, far, space)) return 2;
         go = 0;
     }
 #endif
@@ -285,28 +300,15 @@ inline uint instance_pass(const Machine *m, __global EngineThread *th, int tid,
 {
     __global ulong *cnt = m->cnt;
     const uint index = REF_INDEX(th->ref);
-    if (!(th->flags & TF_FETCHED)) {
-        const uint addr = image_header(m->image)->inst_offset + index * (uint)sizeof(Instance);
-        ulong ready = now;
-        for (uint k = 0; k < 3; ++k) ready = max(ready, mem_request(m, 1, addr + 16u * k, now));
-        cnt[C_L1_VERTEX_BYTES] += 48;
-        if (ready > now) {
-            th->flags |= TF_FETCHED | TF_MEMWAIT;
-            th->ready = ready;
-            cnt[C_TC_GEOM_MEM] += ready - now;
-            cnt[C_GEOM_IDLE_MEM]++;
-            return 1u;
-        }
-    }
+    const uint addr = image_header(m->image)->inst_offset + index * (uint)sizeof(Instance);
+    if (!(th->flags & TF_FETCHED) && geom_miss(m, th, fetch_rows(m, addr, now), now)) return 1u;
     th->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     __global const Instance *inst = image_instance(m->image, index);
 #if TREELETS
     float near[4], far[4];
-    for (int i = 0; i < 4; ++i) { near[i] = th->near[i]; far[i] = th->far[i]; }
-    for (int i = 0; i < 4; ++i) th->inst[i] = index + 1u;  /* the space of the deferred entries */
-    const int full = defer(m, th, tid, inst->root, near, far);
-    for (int i = 0; i < 4; ++i) th->inst[i] = 0u;
-    if (full) {
+    uint space[4];
+    for (int i = 0; i < 4; ++i) { near[i] = th->near[i]; far[i] = th->far[i]; space[i] = index + 1u; }
+    if (defer(m, th, tid, inst->root, near, far, space)) {
         th->flags |= TF_OVERFLOW;
         return 1u;
     }
@@ -345,16 +347,8 @@ inline uint geom_pass(const Machine *m, __global EngineThread *th, int tid,
     uint first, count;
     accel_leaf(th->ref, &first, &count);
     const uint index = first + th->leaf_k;
-    if (!(th->flags & TF_FETCHED)) {
-        const ulong r = fetch_triangle(m, index, now);
-        if (r > now) {
-            th->flags |= TF_FETCHED | TF_MEMWAIT;
-            th->ready = r;
-            cnt[C_TC_GEOM_MEM] += r - now;
-            cnt[C_GEOM_IDLE_MEM]++;
-            return 1u;
-        }
-    }
+    const uint addr = image_header(m->image)->tri_offset + index * (uint)sizeof(Triangle);
+    if (!(th->flags & TF_FETCHED) && geom_miss(m, th, fetch_rows(m, addr, now), now)) return 1u;
     th->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     cnt[C_GEOM_PASSES]++;
     uint busy = GEOM_CYCLES;
