@@ -14,7 +14,7 @@
  * Build-time parameters (-D, from rtecl.engine.config): ACCEL, NODE_CYCLES, THREADS, STACK_ENTRIES,
  * STACK_CAP (entries per thread in the stack buffer), STACK_SPILL, TRAV_LAT, GEOM_LAT,
  * GEOM_CYCLES, GEOM_CYCLES_PER_RAY, GEOM_SKIP_MASKED, IO_LAT, MEM_LAT, L1N_SETS/WAYS/SHIFT, L1V_SETS/WAYS/SHIFT, L2, L2_SETS/WAYS/SHIFT,
- * L2_LAT, TRACE, TBITS, TREELETS (with SEG_P, RAY_STACK, POOL_CAP, SCHEDULER: the kernel_id of
+ * L2_LAT, TRACE, TBITS, TREELETS (with SEG_P, RAY_STACK, SCHEDULER: the kernel_id of
  * a host/scheduler.py class), and the counter indices C_*
  * of rtecl.engine.counters. */
 #define PACKET 4
@@ -562,7 +562,7 @@ inline int retire_thread(const Machine *m, __global EngineThread *th, int tid,
 {
     __global ulong *cnt = m->cnt;
     if (S->res_count + th->nrays > S->res_cap) return 1;
-    if (S->pool_queued + th->nrays > POOL_CAP) return 2;
+    if (S->pool_queued + th->nrays > S->pool_cap) return 2;
     for (uint k = 0; k < th->nrays; ++k) {
         __global TreeletEntry *own = m->pstacks + (tid * 4 + k) * RAY_STACK;
         uint sp = th->psp[k];

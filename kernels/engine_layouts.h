@@ -48,7 +48,7 @@ typedef struct {
     uint q_head; uint q_tail; uint q_cap; uint res_count;
     uint res_cap; uint more_pending; uint stop; uint error_ray;
     uint active; uint pool_free; uint n_treelets; uint host_pending;
-    uint pool_queued; uint pad;
+    uint pool_queued; uint pool_cap;
 } EngineState;                                                                        /* 88 B */
 
 typedef struct { uint ref; float near; float far; uint inst; } TreeletEntry;          /* 16 B */

@@ -175,14 +175,14 @@ TREELET_QUEUE = _dtype([("head", U4), ("tail", U4), ("size", U4), ("pad", U4)], 
 #: the last launch returned (ENGINE_STOP_*); ``error_ray`` names the ray of an error. With
 #: treelets: ``active`` the treelet whose queue idle threads load from, ``pool_free`` the first
 #: free queue record, ``host_pending`` rays for the root treelet still on the host,
-#: ``pool_queued`` rays in the queues of the other treelets.
+#: ``pool_queued`` rays in the queues of the other treelets, ``pool_cap`` the most they can hold.
 ENGINE_STATE = _dtype(
     [
         ("now", U8), ("trav_free", U8), ("geom_free", U8), ("io_free", U8),
         ("q_head", U4), ("q_tail", U4), ("q_cap", U4), ("res_count", U4),
         ("res_cap", U4), ("more_pending", U4), ("stop", U4), ("error_ray", U4),
         ("active", U4), ("pool_free", U4), ("n_treelets", U4), ("host_pending", U4),
-        ("pool_queued", U4), ("pad", U4),
+        ("pool_queued", U4), ("pool_cap", U4),
     ],
     88,
 )

@@ -116,6 +116,7 @@ class Engine:
         self.d_pstacks = cl.Buffer(rt.context, mf.READ_WRITE, own * L.TREELET_ENTRY.itemsize)
         self.state["active"] = L.LIST_END
         self.state["n_treelets"] = n
+        self.state["pool_cap"] = self.pool_cap
 
     def _defines(self, trace: bool) -> tuple:
         cfg = self.config
@@ -130,8 +131,7 @@ class Engine:
             "TBITS": max(1, (cfg.threads - 1).bit_length()),  # bits of a thread index
             "NODE_CYCLES": node_cycles(self.image.layout, cfg),
             "SCHEDULER": SCHEDULERS[cfg.scheduler].kernel_id,
-            "TREELETS": int(cfg.treelets), "RAY_STACK": self.ray_stack, "POOL_CAP": self.pool_cap,
-            "SEG_P": self.seg_p,
+            "TREELETS": int(cfg.treelets), "RAY_STACK": self.ray_stack, "SEG_P": self.seg_p,
         }
         for cache, prefix in (("l1_node", "L1N"), ("l1_vertex", "L1V"), ("l2", "L2")):
             sets, ways, line = cfg.cache_geometry(cache)
