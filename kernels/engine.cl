@@ -57,7 +57,7 @@ typedef struct {
     __global StackEntry *stacks;
 } Machine;
 
-inline void record(const Machine *m, uint cache, uint addr)
+ALWAYS_INLINE void record(const Machine *m, uint cache, uint addr)
 {
 #if TRACE
     uint k = *m->trace_count;
@@ -67,7 +67,7 @@ inline void record(const Machine *m, uint cache, uint addr)
 
 /* LRU lookup of line number `line`; a miss allocates the least recently used way at once, so
  * that later requests for the line see it in flight (ready > now) and merge with it. */
-inline __global CacheWay *cache_find(__global CacheWay *c, uint sets, uint ways, uint line,
+ALWAYS_INLINE __global CacheWay *cache_find(__global CacheWay *c, uint sets, uint ways, uint line,
                                      ulong stamp, ulong now, int *outcome)
 {
     __global CacheWay *set = c + (line & (sets - 1u)) * ways;
@@ -89,7 +89,7 @@ inline __global CacheWay *cache_find(__global CacheWay *c, uint sets, uint ways,
 /* One request of an L1 (0: node, 1: vertex) for the line holding byte `addr`; returns the
  * cycle the line is there (now on a hit). Counters C_L1_*_ACCESS, _HIT, _MERGED, _MISS are
  * consecutive, as are the L2 ones. */
-inline ulong mem_request(const Machine *m, int vertex, uint addr, ulong now)
+ALWAYS_INLINE ulong mem_request(const Machine *m, int vertex, uint addr, ulong now)
 {
     __global ulong *cnt = m->cnt;
     const uint base = vertex ? C_L1_VERTEX_ACCESS : C_L1_NODE_ACCESS;
@@ -115,7 +115,7 @@ inline ulong mem_request(const Machine *m, int vertex, uint addr, ulong now)
         ready = now + L2_LAT;
     } else if (o2 == OUT_MERGED) {
         cnt[b2 + 2]++;
-        ready = max(w2->ready, now + L2_LAT);
+        ready = MAX(w2->ready, now + L2_LAT);
     } else {
         cnt[b2 + 3]++;
         ready = now + L2_LAT + MEM_LAT;
@@ -133,12 +133,15 @@ inline ulong mem_request(const Machine *m, int vertex, uint addr, ulong now)
 }
 
 /* Fetch a node through the L1 node cache: every line it spans; returns when all are there. */
-inline ulong fetch_node(const Machine *m, uint ref, ulong now)
+ALWAYS_INLINE ulong fetch_node(const Machine *m, uint ref, ulong now)
 {
     const uint addr = image_header(m->image)->node_offset + REF_INDEX(ref) * (uint)sizeof(Node);
     ulong ready = now;
     for (uint line = addr >> L1N_SHIFT; line <= (addr + (uint)sizeof(Node) - 1u) >> L1N_SHIFT; ++line)
-        ready = max(ready, mem_request(m, 0, line << L1N_SHIFT, now));
+    {
+        const ulong r = mem_request(m, 0, line << L1N_SHIFT, now);
+        ready = MAX(ready, r);
+    }
     m->cnt[C_NODE_FETCHES]++;
     m->cnt[C_L1_NODE_BYTES] += sizeof(Node);
     return ready;
@@ -146,17 +149,20 @@ inline ulong fetch_node(const Machine *m, uint ref, ulong now)
 
 /* Three 16 B requests through the L1 vertex cache: a triangle's vertices or an instance's
  * matrix rows (SPEC §1.3); returns when all three are there. */
-inline ulong fetch_rows(const Machine *m, uint addr, ulong now)
+ALWAYS_INLINE ulong fetch_rows(const Machine *m, uint addr, ulong now)
 {
     ulong ready = now;
-    for (uint k = 0; k < 3; ++k) ready = max(ready, mem_request(m, 1, addr + 16u * k, now));
+    for (uint k = 0; k < 3; ++k) {
+        const ulong r = mem_request(m, 1, addr + 16u * k, now);
+        ready = MAX(ready, r);
+    }
     m->cnt[C_L1_VERTEX_BYTES] += 48;
     return ready;
 }
 
 /* A geometry issue whose rows are not all there: the thread leaves the unit until `ready`,
  * having used only the issue cycle. 0 if they are there. */
-inline int geom_miss(const Machine *m, __global EngineThread *th, ulong ready, ulong now)
+ALWAYS_INLINE int geom_miss(const Machine *m, __global EngineThread *th, ulong ready, ulong now)
 {
     if (ready <= now) return 0;
     th->flags |= TF_FETCHED | TF_MEMWAIT;
@@ -167,21 +173,21 @@ inline int geom_miss(const Machine *m, __global EngineThread *th, ulong ready, u
 }
 
 #if TREELETS
-inline int outside(uint ref, uint lo, uint hi)
+ALWAYS_INLINE int outside(uint ref, uint lo, uint hi)
 {
     return REF_KIND(ref) == REF_INNER && (REF_INDEX(ref) < lo || REF_INDEX(ref) >= hi);
 }
 
 /* Each ray active in [near, far] keeps the subtree `ref` on its own stack, in the space
  * `space[i]` (0 world, k + 1 instance k); 1 on overflow. */
-inline int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
+ALWAYS_INLINE int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
                  const float near[4], const float far[4], const uint space[4])
 {
     for (int i = 0; i < 4; ++i) {
         if (!(near[i] <= far[i])) continue;
         if (th->psp[i] >= RAY_STACK) return 1;
         m->pstacks[(tid * 4 + i) * RAY_STACK + th->psp[i]++] = (TreeletEntry){ref, near[i], far[i], space[i]};
-        m->cnt[C_MAX_RAY_STACK_DEPTH] = max(m->cnt[C_MAX_RAY_STACK_DEPTH], (ulong)th->psp[i]);
+        m->cnt[C_MAX_RAY_STACK_DEPTH] = MAX(m->cnt[C_MAX_RAY_STACK_DEPTH], (ulong)th->psp[i]);
     }
     return 0;
 }
@@ -189,7 +195,7 @@ inline int defer(const Machine *m, __global EngineThread *th, int tid, uint ref,
 
 /* Returns 0, 1 when a push overflowed the thread's stack, 2 when a ray's own stack overflowed
  * (treelets); the launch then stops with the error. */
-inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
+ALWAYS_INLINE int trav_pass(const Machine *m, __global EngineThread *th, int tid,
                      __global StackEntry *stack, ulong now, uint *busy)
 {
     *busy = 1u;  /* a pop, a leaf handed on, or a miss takes the issue cycle only */
@@ -208,7 +214,7 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
         if (th->flags & TF_POP) {
             const int sp0 = sp;
             const int more = stack_pop(stack, &sp, best_t, &ref, near, far);
-            cnt[C_STACK_SPILL_BYTES] += (ulong)max(0, sp0 - max(sp, STACK_ENTRIES)) * sizeof(StackEntry);
+            cnt[C_STACK_SPILL_BYTES] += (ulong)MAX(0, sp0 - MAX(sp, STACK_ENTRIES)) * sizeof(StackEntry);
             th->flags &= ~TF_POP;
             if (!more) {  /* empty stack: the rays are finished, the IO unit writes them now */
                 th->sp = 0;
@@ -258,7 +264,7 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
     /* Node-BVH siblings stay together (a treelet root is a pair): one entry for the pair, its
      * first node; both children carry the parent's interval. */
     if (push && outside(pushed.ref, lo, hi)) {
-        if (defer(m, th, tid, min(ref, pushed.ref), near, far, space)) return 2;
+        if (defer(m, th, tid, MIN(ref, pushed.ref), near, far, space)) return 2;
         push = go = 0;
     }
 #endif
@@ -277,7 +283,7 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
         } else {
             if (sp >= STACK_ENTRIES) cnt[C_STACK_SPILL_BYTES] += sizeof(StackEntry);
             stack[sp++] = pushed;
-            cnt[C_MAX_STACK_DEPTH] = max(cnt[C_MAX_STACK_DEPTH], (ulong)sp);
+            cnt[C_MAX_STACK_DEPTH] = MAX(cnt[C_MAX_STACK_DEPTH], (ulong)sp);
         }
     }
     if (!go) th->flags |= TF_POP;
@@ -295,7 +301,7 @@ inline int trav_pass(const Machine *m, __global EngineThread *th, int tid,
  * an exit entry on its stack. With treelets the bottom tree is always another treelet: each ray
  * keeps its root on its own stack, marked with the instance, and is transformed again when it
  * is loaded from that treelet's queue. Returns the cycles the unit is occupied, as geom_pass. */
-inline uint instance_pass(const Machine *m, __global EngineThread *th, int tid,
+ALWAYS_INLINE uint instance_pass(const Machine *m, __global EngineThread *th, int tid,
                           __global StackEntry *stack, ulong now)
 {
     __global ulong *cnt = m->cnt;
@@ -338,7 +344,7 @@ inline uint instance_pass(const Machine *m, __global EngineThread *th, int tid,
 
 /* One triangle of the thread's leaf for all 4 rays. Returns the cycles the unit is occupied:
  * GEOM_CYCLES (or 2 per active ray with GEOM_SKIP_MASKED), 1 after a miss (the issue cycle). */
-inline uint geom_pass(const Machine *m, __global EngineThread *th, int tid,
+ALWAYS_INLINE uint geom_pass(const Machine *m, __global EngineThread *th, int tid,
                       __global StackEntry *stack, ulong now)
 {
     __global ulong *cnt = m->cnt;
@@ -355,7 +361,7 @@ inline uint geom_pass(const Machine *m, __global EngineThread *th, int tid,
 #if GEOM_SKIP_MASKED
     busy = 0u;
     for (int i = 0; i < 4; ++i) busy += th->near[i] <= th->far[i] ? GEOM_CYCLES_PER_RAY : 0u;
-    busy = max(busy, 1u);
+    busy = MAX(busy, 1u);
 #endif
     cnt[C_GEOM_BUSY_CYCLES] += busy;
     __global const Triangle *tri = image_triangles(m->image) + index;
@@ -366,7 +372,7 @@ inline uint geom_pass(const Machine *m, __global EngineThread *th, int tid,
         cnt[C_TRIANGLE_TESTS]++;
         const uint base = th->inst[i] ? image_instance(m->image, th->inst[i] - 1u)->prim_base : 0u;
         const int prim = (int)base + tri->prim;
-        if (triangle_intersect(&p, tri, th->tmin[i], fmin(th->tmax[i], th->best_t[i]), &t, &u, &v) &&
+        if (triangle_intersect(&p, tri, th->tmin[i], MIN(th->tmax[i], th->best_t[i]), &t, &u, &v) &&
             hit_better(t, prim, th->best_t[i], th->hit[i].prim)) {
             th->hit[i] = (Hit){t, prim, u, v};
             th->best_t[i] = t;
@@ -394,12 +400,12 @@ inline uint geom_pass(const Machine *m, __global EngineThread *th, int tid,
 }
 
 /* The IO unit loads up to 4 rays from the head of the queue into an idle thread. */
-inline void load_thread(const Machine *m, __global EngineThread *th, __global const QueueRay *queue,
+ALWAYS_INLINE void load_thread(const Machine *m, __global EngineThread *th, __global const QueueRay *queue,
                         EngineState *S, ulong now)
 {
     __global ulong *cnt = m->cnt;
     cnt[C_TC_IDLE] += now - th->since;
-    const uint n = min(4u, S->q_tail - S->q_head);
+    const uint n = MIN(4u, S->q_tail - S->q_head);
     RayPre p[4];
     float near[4], far[4];
     for (uint i = 0; i < 4; ++i) {
@@ -441,14 +447,14 @@ inline void load_thread(const Machine *m, __global EngineThread *th, __global co
 #endif
 /* The lazy scheduler's tournament: leaf t holds size << 32 | ~t, so the root is the largest
  * queue, ties to the lowest treelet (host/scheduler.py LazyScheduler is the reference). */
-inline void seg_set(__global ulong *seg, uint t, uint size)
+ALWAYS_INLINE void seg_set(__global ulong *seg, uint t, uint size)
 {
     uint i = SEG_P + t;
     seg[i] = ((ulong)size << 32) | (ulong)(0xFFFFFFFFu - t);
-    for (i >>= 1; i >= 1u; i >>= 1) seg[i] = max(seg[2 * i], seg[2 * i + 1]);
+    for (i >>= 1; i >= 1u; i >>= 1) seg[i] = MAX(seg[2 * i], seg[2 * i + 1]);
 }
 
-inline uint treelet_of(const Machine *m, uint n_treelets, uint node)
+ALWAYS_INLINE uint treelet_of(const Machine *m, uint n_treelets, uint node)
 {
     uint lo = 0, hi = n_treelets;
     while (hi - lo > 1u) {
@@ -460,12 +466,12 @@ inline uint treelet_of(const Machine *m, uint n_treelets, uint node)
 
 /* Rays of a treelet other than the root's: up to 4 from the head of its queue, each resuming
  * the treelet's root with the interval on top of its own stack. */
-inline void load_from_pool(const Machine *m, __global EngineThread *th, int tid, uint t,
+ALWAYS_INLINE void load_from_pool(const Machine *m, __global EngineThread *th, int tid, uint t,
                            EngineState *S, ulong now)
 {
     __global ulong *cnt = m->cnt;
     __global TreeletQueue *q = m->tq + t;
-    const uint n = min(4u, q->size);
+    const uint n = MIN(4u, q->size);
     for (uint i = 0; i < 4; ++i) {
         if (i < n) {
             const uint r = q->head;
@@ -523,7 +529,7 @@ inline void load_from_pool(const Machine *m, __global EngineThread *th, int tid,
 
 /* The IO unit feeds an idle thread from the active queue; when that is empty the scheduler
  * switches to the largest. Returns 0 (loaded), 1 (the root's rays are still on the host). */
-inline int load_treelet(const Machine *m, __global EngineThread *th, int tid,
+ALWAYS_INLINE int load_treelet(const Machine *m, __global EngineThread *th, int tid,
                         __global const QueueRay *queue, EngineState *S, ulong now)
 {
     uint a = S->active;
@@ -557,7 +563,7 @@ inline int load_treelet(const Machine *m, __global EngineThread *th, int tid,
 /* A thread leaves its treelet: each ray is finished (its result goes out) or is stored, with
  * its stack, in the queue of the treelet of its next subtree. 1 if the result buffer or the
  * ray pool has no room (nothing is changed then). */
-inline int retire_thread(const Machine *m, __global EngineThread *th, int tid,
+ALWAYS_INLINE int retire_thread(const Machine *m, __global EngineThread *th, int tid,
                          __global Result *results, EngineState *S, ulong now)
 {
     __global ulong *cnt = m->cnt;
@@ -594,7 +600,7 @@ inline int retire_thread(const Machine *m, __global EngineThread *th, int tid,
 
 #define TMASK ((1ul << TBITS) - 1ul)
 
-inline void heap_push(ulong *h, int *n, ulong key)
+ALWAYS_INLINE void heap_push(ulong *h, int *n, ulong key)
 {
     int i = (*n)++;
     while (i > 0) {
@@ -606,7 +612,7 @@ inline void heap_push(ulong *h, int *n, ulong key)
     h[i] = key;
 }
 
-inline ulong heap_pop(ulong *h, int *n)
+ALWAYS_INLINE ulong heap_pop(ulong *h, int *n)
 {
     const ulong top = h[0], last = h[--*n];
     int i = 0;
@@ -623,7 +629,7 @@ inline ulong heap_pop(ulong *h, int *n)
 }
 
 /* Put thread i in the scheduler heap of the unit it now waits for. */
-inline void requeue(__global const EngineThread *th, int i, ulong *h_trav, int *n_trav,
+ALWAYS_INLINE void requeue(__global const EngineThread *th, int i, ulong *h_trav, int *n_trav,
                     ulong *h_geom, int *n_geom, ulong *h_done, int *n_done, ulong *h_idle, int *n_idle)
 {
     const ulong key = (th->ready << TBITS) | (ulong)i;
@@ -675,21 +681,21 @@ __kernel void engine_run(__global const uchar *image, __global const QueueRay *q
         /* A thread idles for want of rays: let the host refill the ring, or shade the results
          * waiting, so that new rays reach the engine within a cycle, not a launch. */
         if (n_idle && queue_empty && (S.more_pending || S.res_count)) { stop = ENGINE_STOP_REFILL; break; }
-        const ulong tt = t_trav == NEVER ? NEVER : max(t_trav, S.trav_free);
-        const ulong tg = t_geom == NEVER ? NEVER : max(t_geom, S.geom_free);
-        const ulong tf = (n_idle && !queue_empty) ? max(now, S.io_free) : NEVER;
-        const ulong next = min(min(tt, tg), min(t_done, tf));
+        const ulong tt = t_trav == NEVER ? NEVER : MAX(t_trav, S.trav_free);
+        const ulong tg = t_geom == NEVER ? NEVER : MAX(t_geom, S.geom_free);
+        const ulong tf = (n_idle && !queue_empty) ? MAX(now, S.io_free) : NEVER;
+        const ulong next = MIN(MIN(tt, tg), MIN(t_done, tf));
         if (next == NEVER) { stop = ENGINE_STOP_IDLE; break; }
-        const ulong until = min(next, max_cycle);
+        const ulong until = MIN(next, max_cycle);
         /* Cycles [now, until) in which a unit issues nothing, by cause: some thread waiting for
          * a cache fill first, else idle threads that find no ray, else other (pipeline latency). */
         const int cause = n_mem ? 0 : (n_idle && queue_empty) ? 1 : 2;
-        const ulong trav_idle = until > max(now, S.trav_free) ? until - max(now, S.trav_free) : 0;
-        const ulong geom_idle = until > max(now, S.geom_free) ? until - max(now, S.geom_free) : 0;
+        const ulong trav_idle = until > MAX(now, S.trav_free) ? until - MAX(now, S.trav_free) : 0;
+        const ulong geom_idle = until > MAX(now, S.geom_free) ? until - MAX(now, S.geom_free) : 0;
         cnt[C_TRAV_IDLE_MEM + cause] += trav_idle;
         cnt[C_GEOM_IDLE_MEM + cause] += geom_idle;
-        S.trav_free = max(S.trav_free, until);
-        S.geom_free = max(S.geom_free, until);
+        S.trav_free = MAX(S.trav_free, until);
+        S.geom_free = MAX(S.geom_free, until);
         now = until;
         if (next >= max_cycle) { stop = ENGINE_STOP_LAUNCH; break; }
 

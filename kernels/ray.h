@@ -10,6 +10,14 @@
  * (passing the rays' arrays through memory), which measured 10-15% slower. */
 #define ALWAYS_INLINE inline __attribute__((always_inline))
 
+/* PoCL calls fmin, fmax, fabs (for their NaN rules) and the integer min and max out of line:
+ * a fifth of the traversal's time, measured with perf. No NaN reaches them here (rays are
+ * validated, reciprocals are clamped finite), so plain selects give the same values. They
+ * evaluate an argument twice: pass values, never calls. */
+#define MIN(a, b) ((a) < (b) ? (a) : (b))
+#define MAX(a, b) ((a) > (b) ? (a) : (b))
+#define ABSF(a) ((a) < 0.0f ? -(a) : (a))
+
 /* Far ends of slab intervals grow by 2*gamma(3) (pbrt's bound on the rounding of a slab t),
  * so a ray that truly crosses a box is never culled by one ulp. */
 #define SLAB_FAR_GROW 1.00000036f
@@ -29,9 +37,9 @@ ALWAYS_INLINE RayPre ray_prepare(const Ray r)
         p.org[a] = r.org[a];
         /* A zero or denormal component would give 0 * inf = NaN at a slab plane; a huge
          * finite reciprocal keeps the test exact in sign without NaNs. */
-        p.invd[a] = fabs(r.dir[a]) > 1e-30f ? 1.0f / r.dir[a] : copysign(1e30f, r.dir[a]);
+        p.invd[a] = ABSF(r.dir[a]) > 1e-30f ? 1.0f / r.dir[a] : copysign(1e30f, r.dir[a]);
     }
-    float ax = fabs(r.dir[0]), ay = fabs(r.dir[1]), az = fabs(r.dir[2]);
+    float ax = ABSF(r.dir[0]), ay = ABSF(r.dir[1]), az = ABSF(r.dir[2]);
     p.kz = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
     p.kx = (p.kz + 1) % 3;
     p.ky = (p.kx + 1) % 3;
@@ -42,23 +50,31 @@ ALWAYS_INLINE RayPre ray_prepare(const Ray r)
     return p;
 }
 
+/* A far end moved outward by the rounding bound. Multiplicative, so that infinities stay
+ * infinite (an additive |t| * eps turns -inf into NaN, and a NaN far end silently keeps a ray
+ * alive in the engine's packets). */
+ALWAYS_INLINE float grow_far(float t)
+{
+    return t * (t > 0.0f ? SLAB_FAR_GROW : 1.0f / SLAB_FAR_GROW);
+}
+
 /* Clip [*near, *far] by the slab [lo, hi] along axis a. */
 ALWAYS_INLINE void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, float *far)
 {
     float t0 = (lo - p->org[a]) * p->invd[a];
     float t1 = (hi - p->org[a]) * p->invd[a];
-    float tn = fmin(t0, t1), tf = fmax(t0, t1);
-    tf += fabs(tf) * (SLAB_FAR_GROW - 1.0f);
-    *near = fmax(*near, tn);
-    *far = fmin(*far, tf);
+    float tn = MIN(t0, t1), tf = grow_far(MAX(t0, t1));
+    *near = MAX(*near, tn);
+    *far = MIN(*far, tf);
 }
 
 /* The far end of an interval once a hit at t is known. Grown like a slab's far end: a node's
  * computed near end may round past the t of a triangle inside it, and a triangle at the same
- * t must still be tested so that the tie goes to the smaller index whatever the visit order. */
+ * t must still be tested so that the tie goes to the smaller index whatever the visit order.
+ * A finished occlusion ray has t = -inf and drops out of every interval. */
 ALWAYS_INLINE float far_to_hit(float far, float t)
 {
-    return fmin(far, t + fabs(t) * (SLAB_FAR_GROW - 1.0f));
+    return MIN(far, grow_far(t));
 }
 
 /* Clip [*near, *far] by an axis-aligned box. */

@@ -78,7 +78,7 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
                     float t, u, v;
                     c[i].tris++;
                     const int prim = (int)prim_base + tri->prim;
-                    if (triangle_intersect(&p[i], tri, tmin[i], fmin(tmax[i], best_t[i]), &t, &u, &v) &&
+                    if (triangle_intersect(&p[i], tri, tmin[i], MIN(tmax[i], best_t[i]), &t, &u, &v) &&
                         hit_better(t, prim, best_t[i], best[i].prim)) {
                         best[i] = (Hit){t, prim, u, v};
                         best_t[i] = t;

@@ -260,3 +260,16 @@ def test_small_ring_gives_the_same_frame(rt, treelets):
     for key in ("cycles", "l1_hit_nodes", "l1_hit_vertices", "latency_cycles", "throughput_mrays"):
         assert small.record[key] == pytest.approx(big.record[key], rel=0.02), key
     assert a["rays_finished"] == b["rays_finished"]
+
+
+def test_finished_occlusion_rays_leave_their_packet(rt):
+    # A ray done at its first hit must drop out of its thread's remaining work: occlusion
+    # packets then fetch fewer nodes than the same rays traced for their closest hit.
+    sc = BUILTIN_SCENES["room"](0.02)
+    img = build(sc, "bkd")
+    rays = random_rays(sc, 4000, 8)
+    _, closest = engine_trace(Engine(img, rt), rays, False)
+    _, occl = engine_trace(Engine(img, rt), rays, True)
+    # (Before the fix the occlusion packets did 3% more of both.)
+    assert occl.counters["node_fetches"] < 0.95 * closest.counters["node_fetches"]
+    assert occl.counters["triangle_tests"] < 0.9 * closest.counters["triangle_tests"]
