@@ -140,6 +140,15 @@ def test_bkd_invariants(scene):
         assert img.header["root"] == L.NodeRef.make_leaf(0)
 
 
+def _visit_leaf(img, visits, leaf_ranges, first, count, boxes):
+    """A BVH leaf met by a walk: count its records, check they lie in every box above it."""
+    leaf_ranges.append((first, count))
+    for t in range(first, first + count):
+        visits[t] += 1
+        for blo, bhi in boxes:
+            assert _inside(*_tri_box(img.triangles[t]), blo, bhi)
+
+
 def _walk_nbvh(img):
     visits = np.zeros(len(img.triangles), int)
     node_seen, leaf_ranges, levels = [], [], 0
@@ -154,11 +163,7 @@ def _walk_nbvh(img):
             assert _inside(node["lo"], node["hi"], plo, phi)
         count, axis, index = int(node["meta"]) >> 2, int(node["meta"]) & 3, int(node["index"])
         if count:
-            leaf_ranges.append((index, count))
-            for t in range(index, index + count):
-                visits[t] += 1
-                for blo, bhi in boxes:
-                    assert _inside(*_tri_box(img.triangles[t]), blo, bhi)
+            _visit_leaf(img, visits, leaf_ranges, index, count, boxes)
             continue
         assert axis in (0, 1, 2) and index > i
         stack.extend([(index + 1, boxes, depth + 1), (index, boxes, depth + 1)])
@@ -197,11 +202,7 @@ def _walk_cbvh(img):
         i, count, path, depth = stack.pop()
         levels = max(levels, depth)
         if count:
-            leaf_ranges.append((i, count))
-            for t in range(i, i + count):
-                visits[t] += 1
-                for blo, bhi in path:
-                    assert _inside(*_tri_box(img.triangles[t]), blo, bhi)
+            _visit_leaf(img, visits, leaf_ranges, i, count, path)
             continue
         node = img.nodes[i]
         node_seen.append(i)
