@@ -21,7 +21,8 @@
  * where the thread waits for something else; every inner node holds the smaller of its two
  * children, so the root is the thread that has waited longest, ties to the lowest index. A
  * thread that moves rewrites its leaf in the tree it leaves and the one it joins, each followed
- * by a walk up that stops where a node keeps its value. (An 8-ary tree, one 64 B line per node,
+ * by a walk of fixed length up to the root (branch-free: measured faster than stopping where a
+ * node keeps its value). (An 8-ary tree, one 64 B line per node,
  * measured slower on PoCL.) The trees live in global memory, sized at launch. */
 #define TREE_LEVELS THREAD_INDEX_BITS
 #define TREE_LEAVES (1u << TREE_LEVELS)
@@ -35,12 +36,14 @@ typedef __global ulong *ThreadTree;
 
 ALWAYS_INLINE void tree_set(ThreadTree node, int i, ulong key)
 {
+    /* The new minimum of each node on the path is the running minimum of the key and the
+     * siblings met on the way up: every load is a sibling's, none waits for a store. */
     uint k = TREE_LEAVES + (uint)i;
+    ulong m = key;
     node[k] = key;
-    for (k >>= 1; k >= 1u; k >>= 1) {
-        const ulong m = MIN(node[2u * k], node[2u * k + 1u]);
-        if (node[k] == m) break;  /* unchanged here: unchanged above */
-        node[k] = m;
+    for (uint l = 0; l < TREE_LEVELS; ++l, k >>= 1) {
+        m = MIN(m, node[k ^ 1u]);
+        node[k >> 1] = m;
     }
 }
 
@@ -69,9 +72,11 @@ ALWAYS_INLINE ulong wait_key(__global const EngineThread *thread, int i)
 ALWAYS_INLINE void wait_for(Waiting *w, __global const EngineThread *thread, int i, uint from)
 {
     const uint to = wait_kind(thread->state);
-    if (to != from) tree_set(w->tree[from], i, EMPTY);
+    if (to != from) {
+        tree_set(w->tree[from], i, EMPTY);
+        w->n_idle += (to == WAIT_IDLE) - (from == WAIT_IDLE);
+    }
     tree_set(w->tree[to], i, wait_key(thread, i));
-    w->n_idle += (to == WAIT_IDLE) - (from == WAIT_IDLE);
 }
 
 /* The trees of a unit's threads, built bottom-up from the thread records (the records are the
@@ -170,7 +175,7 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineSt
         }
         regs->trav_free = now + busy;
         COUNT(unit, TRAV_BUSY_CYCLES) += busy;
-        w->n_mem += (thread->flags & TF_MEMWAIT) ? !was : -(int)(was != 0);
+        w->n_mem += (uint)((thread->flags & TF_MEMWAIT) != 0) - (uint)(was != 0);
         wait_for(w, thread, i, WAIT_TRAV);
     }
     if (e->geom <= now) {
@@ -183,7 +188,7 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineSt
             return stop;
         }
         regs->geom_free = now + busy;
-        w->n_mem += (thread->flags & TF_MEMWAIT) ? !was : -(int)(was != 0);
+        w->n_mem += (uint)((thread->flags & TF_MEMWAIT) != 0) - (uint)(was != 0);
         wait_for(w, thread, i, WAIT_GEOM);
     }
     return 0u;
@@ -207,12 +212,16 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     const Machine *machine = &mach;
     Unit units[UNITS];
     Waiting waiting[UNITS];
+    /* The units' counters, row u + 1 of `counters`, kept in private memory while the launch
+     * runs: stores to them cannot alias the machine's buffers. */
+    ulong unit_counters[UNITS * N_COUNTERS];
+    for (uint i = 0; i < UNITS * N_COUNTERS; ++i) unit_counters[i] = counters[N_COUNTERS + i];
     EngineState state = *state_buffer;
     ulong now = state.now;
     uint stop = 0u;
     for (uint u = 0; u < UNITS; ++u) {
         const ulong t0 = (ulong)u * THREADS;
-        units[u] = (Unit){u, unit_regs + u, counters + (u + 1) * N_COUNTERS, latency_histogram + u * LATENCY_BINS,
+        units[u] = (Unit){u, unit_regs + u, unit_counters + u * N_COUNTERS, latency_histogram + u * LATENCY_BINS,
                           l1_node + u * L1N_SETS * L1N_WAYS, l1_vertex + u * L1V_SETS * L1V_WAYS,
                           threads + t0, stacks + t0 * STACK_CAP, lane_stacks + t0 * 4 * RAY_STACK};
         Waiting *w = waiting + u;
@@ -226,7 +235,6 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     NextEvents events[UNITS];
     for (;;) {
         const int queue_empty = no_rays(machine, &state);
-        const Unseen unseen = input_queue_unseen(&state);
         ulong next = NEVER;
         int any_idle = 0;
         for (uint u = 0; u < UNITS; ++u) {
@@ -236,10 +244,13 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
         }
         /* Threads idle for want of rays that the host is still to store: let it shade now, so
          * that they reach the engine at the cycle they are stored, not a launch later. */
-        if (any_idle && queue_empty && (unseen.coming || unseen.maybe)) {
-            stop = ENGINE_STOP_SHADE;
-            state.shade_cause = SHADE_IDLE;
-            break;
+        if (any_idle && queue_empty) {
+            const Unseen unseen = input_queue_unseen(&state);
+            if (unseen.coming || unseen.maybe) {
+                stop = ENGINE_STOP_SHADE;
+                state.shade_cause = SHADE_IDLE;
+                break;
+            }
         }
         if (next == NEVER) { stop = ENGINE_STOP_IDLE; break; }
         const ulong until = MIN(next, max_cycle);
@@ -264,4 +275,5 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     state.now = now;
     state.stop = stop;
     *state_buffer = state;
+    for (uint i = 0; i < UNITS * N_COUNTERS; ++i) counters[N_COUNTERS + i] = unit_counters[i];
 }

@@ -34,7 +34,7 @@ ALWAYS_INLINE __global CacheWay *cache_find(__global CacheWay *cache, uint sets,
 ALWAYS_INLINE ulong l2_request(const Machine *machine, const Unit *unit, EngineState *state,
                                uint counter_base, uint addr, ulong now)
 {
-    __global ulong *cnt = unit->counters;
+    ulong *cnt = unit->counters;
     cnt[counter_base]++;
     record(machine, TRACE_L2, addr);
     CacheOutcome out;
@@ -53,7 +53,7 @@ ALWAYS_INLINE ulong l2_request(const Machine *machine, const Unit *unit, EngineS
 ALWAYS_INLINE ulong l1_request(const Machine *machine, const Unit *unit, EngineState *state,
                                L1Cache which, uint addr, ulong now)
 {
-    __global ulong *cnt = unit->counters;
+    ulong *cnt = unit->counters;
     const uint base = which == L1_VERTEX ? C_L1_VERTEX_ACCESS : C_L1_NODE_ACCESS;
     const ulong stamp = ++cnt[base];
     record(machine, which == L1_VERTEX ? TRACE_L1_VERTEX : TRACE_L1_NODE, addr);

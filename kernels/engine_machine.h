@@ -52,7 +52,7 @@ typedef struct {
 typedef struct {
     uint index;
     __global UnitState *regs;
-    __global ulong *counters;
+    ulong *counters;  /* a copy in private memory for the launch (engine_run) */
     __global ulong *latency_histogram;
     __global CacheWay *l1_node, *l1_vertex;
     __global EngineThread *threads;

@@ -48,11 +48,8 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, EngineSta
     *busy = 1u;  /* a pop, a leaf handed on, or a miss takes the issue cycle only */
     COUNT(unit, TC_TRAV_WAIT) += now - thread->ready;
     COUNT(unit, TRAV_PASSES)++;
-    RayPre p[4];
     float near[4], far[4], best_t[4];
-    for (int i = 0; i < 4; ++i) {
-        p[i] = thread->pre[i]; near[i] = thread->near[i]; far[i] = thread->far[i]; best_t[i] = thread->best_t[i];
-    }
+    for (int i = 0; i < 4; ++i) { near[i] = thread->near[i]; far[i] = thread->far[i]; best_t[i] = thread->best_t[i]; }
     uint ref = thread->ref;
     int sp = (int)thread->sp;
     if (!(thread->flags & TF_FETCHED)) {
@@ -102,6 +99,8 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, EngineSta
     }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     *busy = NODE_CYCLES;
+    RayPre p[4];  /* read only for a node test: most passes that pop or miss do not need them */
+    for (int i = 0; i < 4; ++i) p[i] = thread->pre[i];
     StackEntry pushed[ACCEL_MAX_CHILDREN - 1];
     const int n_children = accel_step(machine->image, p, &ref, near, far, pushed);
     int n_push = MAX(n_children - 1, 0), go = n_children > 0;

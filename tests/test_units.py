@@ -73,10 +73,12 @@ __kernel void fills(__global MemoryChannel *channels, __global ulong *cnt, __glo
 {
     Machine machine;
     machine.channels = channels;
+    ulong own[N_COUNTERS] = {0};  /* the engine keeps a unit's counters in private memory */
     Unit unit;
-    unit.counters = cnt;
+    unit.counters = own;
     unit.latency_histogram = hist;
     for (uint i = 0; i < n; ++i) ready[i] = memory_fill(&machine, &unit, addr[i], 64u, at[i]);
+    for (uint i = 0; i < N_COUNTERS; ++i) cnt[i] = own[i];
 }"""
     opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2"] + [f"-D{k}={v}" for k, v in engine._defines(False)]
     kernel = cl.Kernel(cl.Program(rt.context, src).build(options=opts), "fills")
