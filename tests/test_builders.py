@@ -184,7 +184,7 @@ def test_nbvh_invariants(scene, leaf):
     visits, node_seen, levels, leaf_ranges = _walk_nbvh(img)
     _check_records(img, scene, visits)
     assert np.all(visits == 1)
-    assert sorted(node_seen) == list(range(len(img.nodes)))  # every record reached once
+    assert sorted(node_seen) == list(range(len(img.nodes)))  # every node reached once
     _check_leaf_ranges(leaf_ranges, scene.triangle_count, leaf)
     assert img.header["root"] == 0
     assert img.header["max_depth"] == levels == img.stats.max_depth
@@ -234,9 +234,14 @@ def test_cbvh_invariants(scene):
 
 
 def test_bvhs_share_one_tree(scene):
+    # Both layouts walked on their own: the same leaves, left to right, at the same depth
+    # (but for one triangle, which the child BVH holds in a root record of its own).
     n, c = ACCELS["nbvh"](scene, BuildParams()), ACCELS["cbvh"](scene, BuildParams())
     assert np.array_equal(n.triangles, c.triangles)
-    assert n.stats.sah_cost == c.stats.sah_cost and n.stats.leaves == c.stats.leaves
+    _, _, n_levels, n_leaves = _walk_nbvh(n)
+    _, _, c_levels, c_leaves = _walk_cbvh(c)
+    assert n_leaves == c_leaves
+    assert c_levels == (2 if scene.triangle_count == 1 else n_levels)
 
 
 def test_nbvh_children_adjacent_in_pair_preorder():
@@ -253,14 +258,31 @@ def test_nbvh_children_adjacent_in_pair_preorder():
     assert nxt == len(img.nodes)
 
 
+@pytest.mark.parametrize("name, cost", [("bkd", 38 / 8), ("bkd2", 38 / 8), ("nbvh", 31 / 8), ("cbvh", 31 / 8)])
+def test_sah_cost_worked_out_by_hand(name, cost):
+    # A twice, then B, in the plane z = 0; traversal costs 2, a triangle test 3. The root's box
+    # is [0, 4] x [0, 1]: area 8, the unit of the cost. Both A's have one box, [0, 1]^2 (area
+    # 2); B's own box is [3, 4] x [0, 0.5] (area 1).
+    # BVH: the root (2 x 8), a leaf of both A's (3 x 2 triangles x area 2), B's leaf (3 x 1 x
+    # area 1): 31 / 8. B-KD tree: its root splits along x and a node splits the two A's; a
+    # child is charged with its parent's box cut along the split axis only, so B's leaf has
+    # area 2, not 1: the root (2 x 8), the A node (2 x 2), three one-triangle leaves of area 2
+    # (3 x 2 each): 38 / 8.
+    a, b = [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[3, 0, 0], [4, 0, 0], [3, 0.5, 0]]
+    img = ACCELS[name](_scene([a, a, b]), BuildParams(traversal_cost=2, intersection_cost=3))
+    assert img.stats.sah_cost == pytest.approx(cost, rel=1e-12)
+
+
 @pytest.mark.parametrize("name", sorted(ACCELS))
-def test_sah_cost_and_determinism(name):
+def test_build_deterministic_and_valid_with_two_bins(name):
     s = _random(300)
     a, b = ACCELS[name](s, BuildParams()), ACCELS[name](s, BuildParams())
     assert np.array_equal(a.to_bytes(), b.to_bytes())
-    assert a.stats.sah_cost > 1.0
-    # Fewer bins may only find the same splits or worse ones, never crash.
-    assert ACCELS[name](s, BuildParams(bins=2)).stats.nodes > 0
+    coarse = ACCELS[name](s, BuildParams(bins=2))
+    walk = {"bkd": _walk_bkd, "bkd2": _walk_bkd, "nbvh": _walk_nbvh, "cbvh": _walk_cbvh}[name]
+    visits = walk(coarse)[0]
+    assert np.all(visits == 1)
+    _check_records(coarse, s, visits)
 
 
 @pytest.mark.parametrize("name", sorted(ACCELS))
@@ -338,5 +360,5 @@ def test_params_documented():
 
 def test_empty_scene():
     empty = Scene("e", "builtin:e", np.zeros((0, 3, 3), np.float32), np.zeros(0, np.int32), 0, 0)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="scene e: no triangles"):
         accel.build(empty, "bkd")

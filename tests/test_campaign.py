@@ -68,21 +68,27 @@ def dask_address(tmp_path):
                 p.kill()
 
 
-def test_dask_scheduler_and_local_cluster_give_the_serial_records(capsys, tmp_path, dask_address):
+def test_dask_scheduler_and_local_cluster_give_the_serial_records(capsys, tmp_path, dask_address, monkeypatch):
     serial, remote, local = tmp_path / "serial", tmp_path / "remote", tmp_path / "local"
     code, _, err = run(capsys, *QUICK, "--jobs", "1", "--out", str(serial))
     assert code == 0, err
-    code, out, err = run(capsys, *QUICK, "--cluster", dask_address, "--out", str(remote))
+
+    def not_here(task):
+        raise AssertionError("a run of the remote campaign ran in the client")
+
+    # The workers, started before this patch, ran the remote campaign's runs: a run in this
+    # process would be recorded as failed. Only this process wrote the file: one line per run.
+    with monkeypatch.context() as m:
+        m.setattr(campaign, "execute", not_here)
+        code, out, err = run(capsys, *QUICK, "--cluster", dask_address, "--out", str(remote))
     assert code == 0, err
     assert "dask dashboard:" in out and "failed 0" in err
+    assert len(_records(remote)) == 16
     code, out, err = run(capsys, *QUICK, "--jobs", "2", "--out", str(local))
     assert code == 0, err
     assert "dask dashboard: http" in out
     a, b, c = _counters(serial), _counters(remote), _counters(local)
     assert len(a) == 16 and a == b == c
-    # The workers, not this process, ran the remote campaign's runs: each record names its
-    # device, and only this process wrote the file (one line per run).
-    assert len(_records(remote)) == 16
 
 
 def test_unreachable_scheduler_and_bad_address(capsys, tmp_path, monkeypatch):

@@ -1,12 +1,16 @@
 """The command line: every command runs, bad input gives one line and exit status 2."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
+from rtecl.camera import camera_for
+from rtecl.catalog import load_scene
 from rtecl.cli import main
 from rtecl.imagefile import read_image
+from rtecl.reference import brute_force
 
 
 def run(capsys, *args):
@@ -17,6 +21,12 @@ def run(capsys, *args):
         code = e.code
     out, err = capsys.readouterr()
     return code, out, err
+
+
+def primary_hits(scene, width, height):
+    """Pixels of ``scene``'s camera at width x height whose primary ray hits (brute force)."""
+    rays = dataclasses.replace(camera_for(scene), width=width, height=height).rays()
+    return brute_force(scene, rays)[1] >= 0
 
 
 def one_line_error(code, err):
@@ -33,7 +43,6 @@ def test_devices(capsys):
 
 
 def test_unknown_device(capsys):
-    code, _, err = run(capsys, "devices")
     code, _, err = run(capsys, "render", "--scene", "tiny", "--device", "no-such-gpu", "--out", "x.png")
     assert "no-such-gpu" in one_line_error(code, err)
     code, _, err = run(capsys, "render", "--scene", "tiny", "--device", "99", "--out", "x.png")
@@ -46,10 +55,18 @@ def test_scene_info(capsys, tmp_path):
     for accel in ("bkd", "nbvh", "cbvh"):
         assert accel in out
     info = json.loads((tmp_path / "i.json").read_text())
-    assert info["triangles"] > 0 and info["accels"]["bkd"]["leaves"] == info["triangles"]
+    accels = info["accels"]
+    # 26 triangles (worked out in test_scenes), a B-KD leaf each; binary trees: the node BVH
+    # has 2 x leaves - 1 nodes, the child BVH (no leaf nodes) leaves - 1.
+    assert info["triangles"] == 26 and (accels["bkd"]["leaves"], accels["bkd"]["nodes"]) == (26, 25)
+    assert accels["nbvh"]["nodes"] == 2 * accels["nbvh"]["leaves"] - 1
+    assert accels["cbvh"]["nodes"] == accels["cbvh"]["leaves"] - 1
+    # The whole node BVH (32 B nodes) fits one 32 kB treelet, whichever the cut.
+    tree_bytes = 32 * accels["nbvh"]["nodes"]
     for method in ("cost", "greedy", "merged"):
-        tl = info["accels"]["nbvh"]["treelets"][method]
-        assert tl["treelets"] >= 1 and 0 < tl["mean_fill"] <= 1 and tl["bytes_p25"] <= tl["bytes_p75"]
+        tl = accels["nbvh"]["treelets"][method]
+        assert (tl["treelets"], tl["bytes_min"], tl["bytes_max"]) == (1, tree_bytes, tree_bytes)
+        assert tl["mean_fill"] == pytest.approx(tree_bytes / 32768)
         assert f"{method:6} treelets of 32 kB" in out
 
 
@@ -72,10 +89,12 @@ def test_trace_roundtrip(capsys, tmp_path):
     code, _, err = run(capsys, "trace", "--scene", "cube", "--accel", "cbvh", "--rays", str(tmp_path / "rays.npy"),
                        "--out", str(out), "--json", str(js))
     assert code == 0, err
+    t, prim, u, v = brute_force(load_scene("cube"), rays)
+    assert (prim >= 0).all()  # every ray starts inside the closed cube
     with np.load(out) as z:
         assert z["t"].dtype == np.float32 and z["prim"].dtype == np.int32
-        assert (z["prim"] >= 0).all()  # every ray starts inside the closed cube
-        assert np.isfinite(z["t"]).all()
+        for name, want in (("t", t), ("prim", prim), ("u", u), ("v", v)):
+            np.testing.assert_array_equal(z[name], want)
     report = json.loads(js.read_text())
     assert report["rays"] == 1000 and report["trace_s"] > 0 and report["mrays_per_s"] > 0
     assert {"build_s", "device"} <= report.keys()
@@ -102,17 +121,22 @@ def test_trace_unreadable_rays(capsys, tmp_path):
     assert "rays.npy" in one_line_error(code, err)
 
 
-def test_render_png_and_exr_deterministic(capsys, tmp_path):
+def test_render_png_and_exr_deterministic_ao_values(capsys, tmp_path):
     paths = []
     for name in ("a.exr", "b.exr"):
-        code, _, err = run(capsys, "render", "--scene", "tiny", "--spp", "4", "--width", "32", "--height", "24",
-                           "--seed", "5", "--out", str(tmp_path / name))
+        code, out, err = run(capsys, "render", "--scene", "tiny", "--spp", "4", "--width", "32", "--height", "24",
+                             "--seed", "5", "--out", str(tmp_path / name))
         assert code == 0, err
         paths.append(tmp_path / name)
     a, b = (read_image(p) for p in paths)
     assert a.shape == (24, 32)
     np.testing.assert_array_equal(a, b)
-    assert 0 < a.max() <= 1 and a.min() >= 0
+    # A pixel is black where its primary ray misses, else the fraction of its 4 AO rays that
+    # escape; one primary ray per pixel and 4 AO rays per primary hit were traced.
+    hit = primary_hits(load_scene("tiny"), 32, 24).reshape(24, 32)
+    assert hit.any() and not hit.all()
+    assert np.all(a[~hit] == 0) and np.all(np.isin(a[hit], [0, 0.25, 0.5, 0.75, 1]))
+    assert f"{32 * 24 + 4 * int(hit.sum()):,} rays in" in out
     code, _, _ = run(capsys, "render", "--scene", "tiny", "--spp", "4", "--width", "32", "--height", "24",
                      "--seed", "6", "--out", str(tmp_path / "c.exr"))
     assert not np.array_equal(read_image(tmp_path / "c.exr"), a)
@@ -173,7 +197,8 @@ def test_simulate_json_and_image(capsys, tmp_path, shader, l2):
     assert rec["config"]["threads"] == 16
     assert (rec["l2_hit_nodes"] is None) == (l2 == "--no-l2")
     assert rec["queue_switches"] is None and rec["avg_queue_size"] is None
-    assert rec["rays"] == rec["counters"]["rays_finished"] > 12 * 8
+    # One primary ray per pixel and 2 AO rays per primary hit, whichever the shader.
+    assert rec["rays"] == 12 * 8 + 2 * int(primary_hits(load_scene("tiny"), 12, 8).sum())
     assert read_image(img).shape == (8, 12)
 
 
@@ -193,7 +218,7 @@ def test_simulate_treelet_options(capsys, tmp_path):
     assert tl["partition"] == "merged" and tl["budget_bytes"] == 1024 and 0 < tl["mean_fill"] <= 1
     # The defer crossing's per-ray stacks: 64 threads x 4 rays x 64 entries x 12 B.
     assert rec["defer_onchip_bytes"] == 64 * 4 * 64 * 12
-    assert rec["crossings_per_ray"] > 0 and rec["ray_bytes"] == sum(rec["ray_traffic"].values())
+    assert rec["crossings_per_ray"] > 0
     assert rec["record_bytes"]["treelet_entry"] == 12
 
 

@@ -17,6 +17,7 @@ from rtecl.engine.machine import Engine, EngineStackOverflow
 from rtecl.host.ao import AOParams
 from rtecl.host.shaders import SHADERS, queue_records
 from rtecl.procedural import BUILTIN_SCENES
+from rtecl.reference import brute_force
 from rtecl.render import render_ao
 from rtecl.scene import Scene
 from rtecl.trace import Tracer
@@ -159,18 +160,20 @@ def test_cycle_counts_worked_out_by_hand(rt, l2):
     assert res["cycle"][0] - t0 == 1 + trav + (cfg.l2_latency + cfg.mem_latency if l2 else cfg.mem_latency) + geom
 
 
-def test_workload_that_fits_in_l1_hits_nearly_always(rt):
+def test_workload_that_fits_in_l1_misses_each_line_once(rt):
+    # Under 16 kB of image in 32 kB, 4-way L1s of 16 B lines (512 sets): at most two of the
+    # image's lines share a set, so nothing is evicted and only a line's first request misses.
     sc = BUILTIN_SCENES["tiny"]()
     img = build(sc, "bkd")
     assert img.nbytes < 16 * 1024
-    eng = Engine(img, rt)
-    rays = random_rays(sc, 20000, 3)
-    _, f = engine_trace(eng, rays, False)
-    c = f.counters
-    cold = img.nbytes // 16 + 1  # at most one miss per line of the image
-    assert c["l1_node_miss"] + c["l1_vertex_miss"] <= cold
-    assert c["l1_node_hit"] / c["l1_node_access"] > 0.99
-    assert c["l1_vertex_hit"] / c["l1_vertex_access"] > 0.97
+    eng = Engine(img, rt, trace_capacity=1 << 21)
+    _, f = engine_trace(eng, random_rays(sc, 20000, 3), False)
+    trace, c = eng.trace(), f.counters
+    assert len(trace) < 1 << 21
+    for cache_id, name in ((0, "l1_node"), (1, "l1_vertex")):
+        addresses = trace[trace[:, 0] == cache_id, 1]
+        assert c[f"{name}_miss"] == len(np.unique(addresses // 16))
+        assert c[f"{name}_access"] == len(addresses) > 100 * c[f"{name}_miss"]
 
 
 def _frame(rt, scene, shader, l2=False, seed=0, **cfg):
@@ -282,6 +285,48 @@ def test_continuation_in_flight_is_reported_as_given(rt):
     assert tail.record["in_flight"] is None
 
 
+def _results(ids, hit_prim=None, t=None):
+    """RESULT records of rays ``ids``: misses, or hits of ``hit_prim`` at ``t``."""
+    res = np.zeros(len(ids), R.RESULT)
+    res["id"] = ids
+    res["hit"]["t"] = np.inf if t is None else t
+    res["hit"]["prim"] = -1 if hit_prim is None else hit_prim
+    return res
+
+
+@pytest.mark.parametrize("in_flight, emitted, returns, then", [
+    (1, [0], [[0], [1]], [[1], [2]]),
+    (3, [0, 1, 2], [[0], [1, 2]], [[3], [4, 5]]),
+    (9, [0, 1, 2, 3, 4, 5], [[0], [1, 2]], [[], []]),
+])
+def test_continuation_keeps_in_flight_rays_out_per_pixel(in_flight, emitted, returns, then):
+    # 6 AO samples. A primary hit emits min(in_flight, spp) samples; each sample that returns
+    # emits its pixel's next one, two returning together the next two. A primary miss emits
+    # nothing. The tail shader emits all six at once and nothing when they return.
+    sc = BUILTIN_SCENES["tiny"]()
+    # From above the floor, clear of both boxes: down onto it, and up into the sky.
+    primary = np.array([[1.5, 1, 1.5, 0, 0, -1, 0, np.inf], [1.5, 1, 1.5, 0, 0, 1, 0, np.inf]], np.float32)
+    t, prim, _, _ = brute_force(sc, primary)
+    assert prim[0] >= 0 > prim[1]
+    ao, n = AOParams(spp=6), len(primary)
+    first = _results([0, 1], prim, t)
+
+    def samples(records):
+        return list(records["id"].astype(int) - n)
+
+    cont = SHADERS["continuation"](sc, primary, ao, in_flight=in_flight)
+    assert samples(cont.shade(first)[0]) == emitted
+    for back, out in zip(returns, then):
+        spawned, _ = cont.shade(_results(n + np.array(back)))
+        assert samples(spawned) == out
+    tail = SHADERS["tail"](sc, primary, ao)
+    all_rays, _ = tail.shade(first)
+    assert samples(all_rays) == list(range(6))
+    assert len(tail.shade(_results(all_rays["id"]))[0]) == 0
+    # Both shaders emit sample k of a pixel as the same ray.
+    np.testing.assert_array_equal(spawned["ray"], all_rays["ray"][samples(spawned)])
+
+
 def test_shader_names():
     assert set(SHADERS) == {"tail", "continuation"}
 
@@ -325,17 +370,19 @@ def test_full_input_queue_delays_the_store_by_hand(rt):
     # 0 and 1 are stored at 0; 2 and 3 wait for room, which frees when the thread takes 0 and 1
     # (cycle 0): stored at 0. Rays 4 and 5 wait until the thread takes 2 and 3, which it does in
     # the cycle it writes the results of 0 and 1, r01: stored then. So the stores sum to 2 r01.
+    # Rays 0 and 1 go cold (test_cycle_counts_worked_out_by_hand): r01 = 600 + 14 + 600 + 36;
+    # each later pair runs warm, issuing the cycle after the last pair's final pop: 1 + 14 + 36.
     img = build(_two_triangles(), "bkd")
     rays = np.repeat(_down(0.25), 6, axis=0)
     res, f = engine_trace(Engine(img, rt, EngineConfig(threads=1, queue_capacity=2)), rays, False)
-    r01 = int(res["cycle"][0])
-    assert res["cycle"][1] == r01 and res["cycle"][2] > r01
+    r01, warm = 600 + 14 + 600 + 36, 1 + 14 + 36
+    assert list(res["cycle"]) == [r01, r01, r01 + warm, r01 + warm, r01 + 2 * warm, r01 + 2 * warm]
     c = f.counters
     assert c["store_cycle_sum"] == 2 * r01
-    assert c["result_cycle_sum"] == int(res["cycle"].astype(np.int64).sum())
-    # With room for all, every store is at 0 (and the thread takes four rays at a time).
+    assert c["result_cycle_sum"] == 2 * (3 * r01 + 3 * warm)
+    # With room for all, every store is at 0 and the thread takes four rays at a time.
     res8, g = engine_trace(Engine(img, rt, EngineConfig(threads=1, queue_capacity=8)), rays, False)
-    assert g.counters["store_cycle_sum"] == 0 and res8["cycle"][3] == res8["cycle"][0] < res8["cycle"][4]
+    assert g.counters["store_cycle_sum"] == 0 and list(res8["cycle"]) == [r01] * 4 + [r01 + warm] * 2
 
 
 def test_finished_occlusion_rays_leave_their_packet(rt):

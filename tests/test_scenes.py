@@ -204,9 +204,12 @@ def test_sphere_is_watertight():
     assert (counts == 2).all()  # every edge shared bit for bit by exactly two triangles
 
 
-def test_cube_and_tiny():
-    assert procedural.cube().triangle_count == 12
-    assert 12 < procedural.tiny().triangle_count < 60
+def test_cube_and_tiny_triangle_counts():
+    # The cube: 6 faces of n^2 quads, n = round(sqrt(size)): 12 at size 1, 48 at size 4.
+    assert procedural.cube().triangle_count == 12 and procedural.cube(4).triangle_count == 48
+    # Tiny at size 1: the 4 m floor in cells of h = 4 m (one quad), each box's faces in cells of
+    # h / 4 = 1 m (one quad a face, both boxes being at most 1 m): 2 + 12 + 12.
+    assert procedural.tiny().triangle_count == 26
 
 
 # ---------------------------------------------------------------- catalog
@@ -214,7 +217,8 @@ def test_cube_and_tiny():
 
 def test_load_scene_names():
     assert catalog.load_scene(None).name == procedural.DEFAULT_SCENE
-    assert catalog.load_scene("sphere:0.2").triangle_count < procedural.sphere().triangle_count
+    # The sphere's faces are cut n = round(16 sqrt(0.2)) = 7 times: 20 x 7^2 triangles.
+    assert catalog.load_scene("sphere:0.2").triangle_count == 980
 
 
 @pytest.mark.parametrize("spec", ["room:abc", "room:-1", "room:nan"])
@@ -272,7 +276,14 @@ def test_camera_rays():
     assert r.dtype == np.float32 and r.shape == (32, 8)
     np.testing.assert_allclose(np.linalg.norm(r[:, 4:7], axis=1), 1, atol=1e-6)
     assert (r[:, 3] == 0).all() and np.isinf(r[:, 7]).all()
-    assert r[0, 5] > 0 > r[-1, 5] and r[0, 4] < 0 < r[7, 4]  # row 0 is the top, column 0 the left
+    # The plane z = 0, 5 in front of the eye, seen through a vertical field of 60 degrees: 4
+    # square pixels span 2 x 5 tan 30 in y, so the pixel centres meet it on a grid of that
+    # pitch centred on the target, row 0 at the top, column 0 at the left.
+    pitch = 10 * np.tan(np.radians(30)) / 4
+    row, col = np.divmod(np.arange(32), 8)
+    hit = r[:, 0:3] + r[:, 4:7] * (-5 / r[:, 6:7])
+    np.testing.assert_allclose(hit[:, 0], (col - 3.5) * pitch, atol=1e-5)
+    np.testing.assert_allclose(hit[:, 1], 1 + (1.5 - row) * pitch, atol=1e-5)
     assert cam.rays(3, 2).shape == (6, 8)
 
 
@@ -298,6 +309,13 @@ def test_auto_camera_sees_scene(tmp_path):
     cam = camera_for(s)
     lo, hi = s.bounds
     assert not ((np.asarray(cam.eye) > lo).all() and (np.asarray(cam.eye) < hi).all())
+    # Every corner of the bounding box is in front of the eye and inside the field of view.
+    forward = np.asarray(cam.target) - cam.eye
+    forward /= np.linalg.norm(forward)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    to = corners - cam.eye
+    cos = to @ forward / np.linalg.norm(to, axis=1)
+    assert np.all(cos >= np.cos(np.radians(cam.fov_deg / 2)))
     r = cam.rays(9, 9)
     np.testing.assert_allclose(r[40, 4:7], (np.asarray(cam.target) - cam.eye) / np.linalg.norm(
         np.asarray(cam.target) - cam.eye), atol=1e-6)  # the centre pixel looks at the target

@@ -150,11 +150,50 @@ def test_watertight_sphere(rt, accel):
     assert res.hit.all(), f"{int((~res.hit).sum())} of {len(rays)} rays leaked through the sphere"
 
 
-def test_counters_count_work(rt):
-    sc = soup(300, 1)
-    rays = random_rays(500, -1.2, 1.2, np.random.default_rng(1))
-    res = Tracer(build(sc, "bkd"), rt).trace(rays)
-    assert (res.nodes > 0).all() and (res.tris[res.hit] > 0).all()
+def _two_floors():
+    # A at z = 0 and the smaller B at z = 1, their boxes centred alike in x and y: only z
+    # separates them, so every structure's root splits along z with A first (lower).
+    a = [[-1, -1, 0], [1, -1, 0], [0, 2, 0]]
+    b = [[-0.5, -0.25, 1], [0.5, -0.25, 1], [0, 1.25, 1]]
+    return Scene("floors", "test", np.array([a, b], np.float32), np.array([0, 1], np.int32), 2, 0)
+
+
+def _ray(origin, direction, tmax=np.inf):
+    return [*origin, 0.0, *direction, tmax]
+
+
+@pytest.mark.parametrize("accel, packet, nodes, tris", [
+    # Rays: 0 down through both at (0, 0); 1 down at (0.75, -0.75), outside B; 2 up from above;
+    # 3 up through both; 4 down with tmax 0.5, short of both.
+    # The B-KD tree is one node. Ray 0 meets B's interval (t = 1) first, and its hit drops A's
+    # (t = 2). Ray 1 enters B's interval along z all the same, so it tests both triangles. The
+    # scene box clips rays 2 and 4 away before the root.
+    ("bkd", 1, [1, 1, 0, 1, 0], [1, 2, 0, 1, 0]),
+    # The child BVH tests both children's boxes in its root: ray 1 misses B's.
+    ("cbvh", 1, [1, 1, 0, 1, 0], [1, 1, 0, 1, 0]),
+    # The node BVH counts the root and both leaf nodes where the root's box is entered: the
+    # second leaf is visited with the root's interval cut to the hit, and only its own box test
+    # drops it. Where the root's box is missed (rays 2 and 4), the root alone is counted.
+    ("nbvh", 1, [3, 3, 1, 3, 1], [1, 1, 0, 1, 0]),
+    # In packets of 4, rays 0 to 3 share one walk in the order of the packet's vote, so a ray
+    # may meet the farther triangle first and test both; ray 4 walks alone, as before. B-KD:
+    # rays 0 and 1 go down, 3 up (2 is clipped away): B's side first, so ray 3 hits B (t = 2)
+    # before A (t = 1).
+    ("bkd", 4, [1, 1, 0, 1, 0], [1, 2, 0, 2, 0]),
+    # Child BVH: only rays entering both children vote, 0 for B and 3 for A: a tie, A first,
+    # so ray 0 hits A (t = 2) before B (t = 1).
+    ("cbvh", 4, [1, 1, 0, 1, 0], [2, 1, 0, 1, 0]),
+    # Node BVH: every ray active at the root votes, ray 2 before its box test drops it: two
+    # down, two up, a tie: A first, as for the child BVH.
+    ("nbvh", 4, [3, 3, 1, 3, 1], [2, 1, 0, 1, 0]),
+])
+def test_work_counters_worked_out_by_hand(rt, accel, packet, nodes, tris):
+    rays = np.array([_ray((0, 0, 2), (0, 0, -1)), _ray((0.75, -0.75, 2), (0, 0, -1)),
+                     _ray((0.75, -0.75, 2), (0, 0, 1)), _ray((0, 0, -1), (0, 0, 1)),
+                     _ray((0, 0, 2), (0, 0, -1), tmax=0.5)], np.float32)
+    res = Tracer(build(_two_floors(), accel), rt, packet=packet).trace(rays)
+    assert list(res.prim) == [1, 0, -1, 0, -1] and list(res.t[res.hit]) == [1.0, 2.0, 1.0]
+    assert list(res.nodes) == nodes and list(res.tris) == tris
 
 
 def test_stack_overflow_is_reported(rt):

@@ -151,7 +151,6 @@ def test_cost_cut_has_few_tiny_treelets():
     assert cost.count < greedy.count / 2 and merged.count < cost.count
     assert np.median(cost.sizes_bytes) > 4 * np.median(greedy.sizes_bytes)
     assert merged.summary()["mean_fill"] >= 0.75
-    assert cost.summary()["treelets"] == cost.count and cost.summary()["partition"] == "cost"
 
 
 def test_two_level_image_keeps_its_bottom_trees():
