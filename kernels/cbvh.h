@@ -6,30 +6,25 @@
 
 #define ACCEL_MAX_CHILDREN 2
 
-ALWAYS_INLINE __global const CbvhNode *cbvh_node(__global const uchar *image, uint ref)
-{
-    return (__global const CbvhNode *)(image + image_header(image)->node_offset) + REF_INDEX(ref);
-}
-
 /* Child boxes are tested below the root, so the root's own box (the scene's) is tested here. */
 ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
-    __global const ImageHeader *h = image_header(image);
-    for (int i = 0; i < PACKET; ++i) box_clip_g(&p[i], h->lo, h->hi, &near[i], &far[i]);
-    return MAKE_REF(REF_INNER, h->root);
+    clip_to_scene(image, p, near, far);
+    return MAKE_REF(REF_INNER, image_header(image)->root);
 }
 
 /* A child with count 0 and ref 0 would point at the root: it marks an empty child. */
 ALWAYS_INLINE uint cbvh_child_ref(uint ref, uint count)
 {
-    return count ? MAKE_LEAF_RANGE(ref, count) : MAKE_REF(REF_INNER, ref);
+    return count == CBVH_INSTANCE ? MAKE_REF(REF_INSTANCE, ref)
+         : count ? MAKE_LEAF_RANGE(ref, count) : MAKE_REF(REF_INNER, ref);
 }
 
 ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
-    __global const CbvhNode *n = cbvh_node(image, *ref);
+    __global const CbvhNode *n = IMAGE_NODE(CbvhNode, image, *ref);
     const int empty1 = n->count1 == 0 && n->ref1 == 0;
     float n0[PACKET], f0[PACKET], n1[PACKET], f1[PACKET];
     int votes = 0;

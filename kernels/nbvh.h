@@ -1,15 +1,11 @@
 /* Node BVH traversal step (SPEC §2): test the node's own box; on a hit go on to both children
- * without testing them, the first chosen by the node's split axis and the ray direction. */
+ * without testing them, the first chosen by the node's split axis and the ray direction, or to
+ * the leaf's triangles, or (two-level) to the leaf's instance. */
 #ifndef RTECL_NBVH_H
 #define RTECL_NBVH_H
 #include "trav.h"
 
 #define ACCEL_MAX_CHILDREN 2
-
-ALWAYS_INLINE __global const NbvhNode *nbvh_node(__global const uchar *image, uint ref)
-{
-    return (__global const NbvhNode *)(image + image_header(image)->node_offset) + REF_INDEX(ref);
-}
 
 /* The root node tests its own box, so rays start with their own [tmin, tmax]. */
 ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
@@ -21,8 +17,9 @@ ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET
 ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
-    __global const NbvhNode *n = nbvh_node(image, *ref);
-    const uint count = n->meta >> 2, axis = n->meta & 3u;
+    __global const NbvhNode *n = IMAGE_NODE(NbvhNode, image, *ref);
+    const uint count = n->meta >> 2, instance = !count && (n->meta & 3u) == 3u;
+    const uint axis = count || instance ? 0u : n->meta & 3u;  /* a leaf's votes are unused */
     int votes = 0;
     for (int i = 0; i < PACKET; ++i) {
         if (near[i] <= far[i]) {
@@ -31,8 +28,8 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
         }
     }
     if (!packet_active(near, far)) return 0;
-    if (count) {
-        *ref = MAKE_LEAF_RANGE(n->index, count);
+    if (count || instance) {
+        *ref = instance ? MAKE_REF(REF_INSTANCE, n->index) : MAKE_LEAF_RANGE(n->index, count);
         return 1;
     }
     const uint first = n->index + (votes > 0);

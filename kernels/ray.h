@@ -58,6 +58,17 @@ ALWAYS_INLINE float grow_far(float t)
     return t * (t > 0.0f ? SLAB_FAR_GROW : 1.0f / SLAB_FAR_GROW);
 }
 
+/* grow_far of four and of eight far ends at once (the wide nodes' children). */
+ALWAYS_INLINE float4 grow_far4(float4 t)
+{
+    return t * select((float4)(1.0f / SLAB_FAR_GROW), (float4)(SLAB_FAR_GROW), t > 0.0f);
+}
+
+ALWAYS_INLINE float8 grow_far8(float8 t)
+{
+    return t * select((float8)(1.0f / SLAB_FAR_GROW), (float8)(SLAB_FAR_GROW), t > 0.0f);
+}
+
 /* Clip [*near, *far] by the slab [lo, hi] along axis a. */
 ALWAYS_INLINE void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, float *far)
 {

@@ -1,17 +1,11 @@
 /* Functional traversal: one work-item per packet of PACKET consecutive rays (default 1), closest
- * hit or any hit, on the structure chosen at build time with -DACCEL=1 (B-KD), 2 (node BVH) or
- * 3 (child BVH). A packet shares one walk of the tree, as a thread of the engine does; each ray
- * keeps its own interval and hit, so results do not depend on the packet size. */
+ * hit or any hit, on the structure chosen at build time with -DACCEL (accel.h) and the vertex
+ * layout with -DVERTEX_LAYOUT (vertices.h). A packet shares one walk of the tree, as a thread of
+ * the engine does; each ray keeps its own interval and hit, so results do not depend on the
+ * packet size. */
 #include "trav.h"
-#if ACCEL == 1
-#include "bkd.h"
-#elif ACCEL == 2
-#include "nbvh.h"
-#elif ACCEL == 3
-#include "cbvh.h"
-#else
-#error "ACCEL must be 1, 2 or 3"
-#endif
+#include "accel.h"
+#include "vertices.h"
 
 /* status[packet]: 0 done, 1 the traversal stack overflowed (the packet's results are not valid). */
 __kernel void trace(__global const uchar *image, __global const Ray *rays,
@@ -20,7 +14,6 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
 {
     const uint base = get_global_id(0) * PACKET;
     if (base >= n) return;
-    __global const Triangle *tris = image_triangles(image);
     RayPre p[PACKET];
     Hit best[PACKET];
     TraversalCounts c[PACKET];
@@ -71,13 +64,13 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
             uint first, count;
             accel_leaf(ref, &first, &count);
             for (uint k = 0; k < count; ++k) {
-                __global const Triangle *tri = tris + first + k;
+                float vert[3][3];
+                const int prim = (int)prim_base + tri_load(image, first + k, vert);
                 for (int i = 0; i < PACKET; ++i) {
                     if (!(near[i] <= far[i])) continue;
                     float t, u, v;
                     c[i].tris++;
-                    const int prim = (int)prim_base + tri->prim;
-                    if (triangle_intersect(&p[i], tri, tmin[i], MIN(tmax[i], best_t[i]), &t, &u, &v) &&
+                    if (triangle_test(&p[i], vert, tmin[i], MIN(tmax[i], best_t[i]), &t, &u, &v) &&
                         hit_better(t, prim, best_t[i], best[i].prim)) {
                         best[i] = (Hit){t, prim, u, v};
                         best_t[i] = t;

@@ -2,12 +2,13 @@
  *
  * A traversal thread carries PACKET rays (1 in the functional kernels, 4 in the engine), each
  * with its own [near, far] interval; a ray is inactive where near > far. Each structure's header
- * (bkd.h, nbvh.h, cbvh.h) provides
+ * (bkd.h, bkd16.h, nbvh.h, cbvh.h, bvh4.h, cwbvh.h; accel.h picks one by ACCEL) provides
  *   ACCEL_MAX_CHILDREN                                children of an inner node (2: binary),
  *   uint accel_root(image, p[], near[], far[])        the root ref, rays clipped to the scene,
  *   int  accel_step(image, p[], &ref, near[], far[], pushed[])  one inner node: returns how
  *        many children some ray enters (0: pop the stack); *ref, near, far become the first to
- *        visit and pushed[0 .. n-2] the others, in the order they are pushed (nearest last),
+ *        visit and pushed[0 .. n-2] the others, in the order they are pushed (farthest first,
+ *        so that the nearest but one is popped next),
  *   void accel_leaf(ref, &first, &count)              the triangle range of a leaf ref,
  * and these same functions drive the functional kernels and the cycle-level engine. */
 #ifndef RTECL_TRAV_H
@@ -100,6 +101,19 @@ ALWAYS_INLINE __global const ImageHeader *image_header(__global const uchar *ima
 {
     return (__global const ImageHeader *)image;
 }
+
+/* Rays clipped to the scene box: the first test of the structures whose root's own box is no
+ * node's (B-KD trees, and the BVHs that store children's boxes). */
+ALWAYS_INLINE void clip_to_scene(__global const uchar *image, const RayPre p[PACKET],
+                          float near[PACKET], float far[PACKET])
+{
+    __global const ImageHeader *h = image_header(image);
+    for (int i = 0; i < PACKET; ++i) box_clip_g(&p[i], h->lo, h->hi, &near[i], &far[i]);
+}
+
+/* The node record of type T that an inner ref points at. */
+#define IMAGE_NODE(T, image, ref) \
+    ((__global const T *)((image) + image_header(image)->node_offset) + REF_INDEX(ref))
 
 ALWAYS_INLINE __global const Triangle *image_triangles(__global const uchar *image)
 {

@@ -8,15 +8,16 @@
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 #endif
 
-/* 1 if the ray hits within [tmin, tmax]; then *t, *u (weight of v1), *v (weight of v2). */
-ALWAYS_INLINE int triangle_intersect(const RayPre *p, __global const Triangle *tri,
-                              float tmin, float tmax, float *t, float *u, float *v)
+/* 1 if the ray hits the triangle of vertices vert[0..2] within [tmin, tmax]; then *t, *u
+ * (weight of vert[1]), *v (weight of vert[2]). */
+ALWAYS_INLINE int triangle_test(const RayPre *p, const float vert[3][3],
+                         float tmin, float tmax, float *t, float *u, float *v)
 {
     float A[3], B[3], C[3];
     for (int a = 0; a < 3; ++a) {
-        A[a] = tri->v0[a] - p->org[a];
-        B[a] = tri->v1[a] - p->org[a];
-        C[a] = tri->v2[a] - p->org[a];
+        A[a] = vert[0][a] - p->org[a];
+        B[a] = vert[1][a] - p->org[a];
+        C[a] = vert[2][a] - p->org[a];
     }
     const int kx = p->kx, ky = p->ky, kz = p->kz;
     float ax = A[kx] - p->sx * A[kz], ay = A[ky] - p->sy * A[kz];
@@ -44,6 +45,25 @@ ALWAYS_INLINE int triangle_intersect(const RayPre *p, __global const Triangle *t
     *u = V * rcp;
     *v = W * rcp;
     return 1;
+}
+
+/* The vertices of a TRIANGLE record (vertex layout COPIES). */
+ALWAYS_INLINE void triangle_vertices(__global const Triangle *tri, float vert[3][3])
+{
+    for (int a = 0; a < 3; ++a) {
+        vert[0][a] = tri->v0[a];
+        vert[1][a] = tri->v1[a];
+        vert[2][a] = tri->v2[a];
+    }
+}
+
+/* triangle_test of a TRIANGLE record, as the engine fetches it. */
+ALWAYS_INLINE int triangle_intersect(const RayPre *p, __global const Triangle *tri,
+                              float tmin, float tmax, float *t, float *u, float *v)
+{
+    float vert[3][3];
+    triangle_vertices(tri, vert);
+    return triangle_test(p, vert, tmin, tmax, t, u, v);
 }
 
 /* Closest-hit order: nearer first, equal distances broken by the smaller file index, so that the

@@ -12,9 +12,14 @@ from pathlib import Path
 import click
 import numpy as np
 
+from rtecl.accel import ACCELS, STRUCTURES, two_level_name
+from rtecl.accel.params import VERTEX_LAYOUTS
 from rtecl.errors import InputError, RteclError
 
-ACCEL_NAMES = ("bkd", "nbvh", "cbvh", "bkd2")  # bkd2: the two-level B-KD tree
+#: Every structure, flat and two-level (a 2 suffix: bkd2 is the two-level B-KD tree).
+ACCEL_NAMES = tuple(ACCELS)
+#: The structures the cycle-level engine's kernel models so far.
+ENGINE_ACCELS = ("bkd", "nbvh", "cbvh", "bkd2", "nbvh2", "cbvh2")
 
 
 def device_option(f):
@@ -36,11 +41,22 @@ def build_options(f):
     return f
 
 
-def ao_frame_options(f):
+def format_options(f):
+    """``--two-level`` and ``--vertex-layout``: what the functional commands build besides the
+    structure's name."""
+    f = click.option("--vertex-layout", type=click.Choice(VERTEX_LAYOUTS), default="copies", show_default=True,
+                     help="copies: 48 B triangle records with their own vertices; indexed: 16 B index "
+                          "records and shared 16 B vertices.")(f)
+    f = click.option("--two-level", is_flag=True,
+                     help="Two levels: the structure with a 2 suffix (instances share bottom trees).")(f)
+    return f
+
+
+def ao_frame_options(f, accels=ENGINE_ACCELS):
     """Scene, structure, AO sampling and image size: what ``render`` and ``simulate`` share."""
     for opt in reversed([
         click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default)."),
-        click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True),
+        click.option("--accel", type=click.Choice(accels), default="bkd", show_default=True),
         click.option("--spp", type=click.IntRange(1), default=16, show_default=True, help="AO rays per pixel."),
         click.option("--width", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
         click.option("--height", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
@@ -53,10 +69,15 @@ def ao_frame_options(f):
     return f
 
 
-def _params(bins, leaf_size):
+def render_frame_options(f):
+    """``ao_frame_options`` with every structure (the functional kernels trace them all)."""
+    return ao_frame_options(f, ACCEL_NAMES)
+
+
+def _params(bins, leaf_size, vertex_layout="copies"):
     from rtecl.accel.params import BuildParams
 
-    kw = {}
+    kw = {"vertex_layout": vertex_layout}
     if bins is not None:
         kw["bins"] = bins
     if leaf_size is not None:
@@ -64,10 +85,19 @@ def _params(bins, leaf_size):
     return BuildParams(**kw)
 
 
-def _build(scene, accel, bins, leaf_size, cache_dir, progress=True):
+def _accel_name(accel, two_level):
+    """``accel``, or with ``two_level`` its two-level variant."""
+    if two_level and accel not in STRUCTURES:
+        raise InputError(f"--two-level: {accel!r} is two-level already (with --two-level give one of "
+                         f"{', '.join(STRUCTURES)})")
+    return two_level_name(accel) if two_level else accel
+
+
+def _build(scene, accel, bins, leaf_size, cache_dir, progress=True, two_level=False, vertex_layout="copies"):
     from rtecl.accel import build
 
-    return build(scene, accel, _params(bins, leaf_size), cache_dir=cache_dir, progress=progress)
+    return build(scene, _accel_name(accel, two_level), _params(bins, leaf_size, vertex_layout),
+                 cache_dir=cache_dir, progress=progress)
 
 
 @click.group()
@@ -95,7 +125,9 @@ def scene():
 @scene.command("info")
 @click.argument("name", required=False)
 @click.option("--accel", "accels", multiple=True, type=click.Choice(ACCEL_NAMES + ("all",)),
-              default=("all",), show_default=True, help="Structures to build and describe.")
+              default=("all",), show_default=True,
+              help="Structures to build and describe (all: every structure, and its two-level variant "
+                   "where the scene has shared meshes).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Also write the report as JSON.")
 @click.option("--treelet-kb", type=click.IntRange(1), default=32, show_default=True,
@@ -103,11 +135,14 @@ def scene():
 @click.option("--treelet-charge", type=click.FloatRange(min=0), default=None,
               help="Charge per treelet of the cost cut (default: EngineConfig.treelet_charge).")
 @build_options
+@format_options
 @device_option
-def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_size, cache_dir, device):
+def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_size, cache_dir, two_level,
+               vertex_layout, device):
     """Triangles, dropped triangles, bounds and, per structure, nodes, leaves, depth, bytes,
     SAH cost and build seconds. NAME: a built-in, a name in $RTECL_SCENES, or a file."""
     from rtecl.accel.treelets import PARTITIONS, partition
+    from rtecl.accel.twolevel import shared_meshes
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
     from rtecl.engine.config import EngineConfig
@@ -125,10 +160,13 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_s
     click.echo(f"triangles  {sc.triangle_count:,} of {sc.input_triangles:,} "
                f"({sc.dropped_degenerate:,} degenerate dropped), {len(sc.instances)} instances")
     click.echo(f"bounds     {np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()}")
-    names = ACCEL_NAMES if "all" in accels else accels
+    if "all" in accels:
+        names = [*STRUCTURES, *(map(two_level_name, STRUCTURES) if shared_meshes(sc) else ())]
+    else:
+        names = [_accel_name(a, two_level) for a in accels]
     click.echo(f"{'accel':6} {'nodes':>10} {'leaves':>10} {'depth':>6} {'MiB':>8} {'SAH':>9} {'build s':>8}  fits {rt.name}")
     for a in names:
-        img = _build(sc, a, bins, leaf_size, cache_dir)
+        img = _build(sc, a, bins, leaf_size, cache_dir, vertex_layout=vertex_layout)
         s = img.stats
         fits = img.nbytes <= rt.device.max_mem_alloc_size
         report["accels"][a] = {**s.as_dict(), "params": img.params, "fits_device": fits}
@@ -172,8 +210,10 @@ def _load_rays(path):
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Timing report: rays, build_s, trace_s, mrays_per_s, device.")
 @build_options
+@format_options
 @device_option
-def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf_size, cache_dir, device):
+def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf_size, cache_dir, two_level,
+          vertex_layout, device):
     """Trace a ray file with the functional kernels (the stable external interface)."""
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
@@ -182,13 +222,14 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
     rt = runtime(device)
     rays = _load_rays(rays_path)
     sc = load_scene(scene_name)
-    img = _build(sc, accel, bins, leaf_size, cache_dir)
+    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     tracer = Tracer(img, rt)
     tracer.trace(rays[: min(len(rays), 4096)], any_hit=any_hit)  # warm-up: compile, first touch
     res = tracer.trace(rays, any_hit=any_hit)
     np.savez(out_path, t=res.t, prim=res.prim, u=res.u, v=res.v, nodes=res.nodes, tris=res.tris)
     report = {
-        "scene": sc.name, "accel": accel, "any_hit": any_hit, "rays": int(len(rays)),
+        "scene": sc.name, "accel": _accel_name(accel, two_level), "vertex_layout": vertex_layout,
+        "any_hit": any_hit, "rays": int(len(rays)),
         "hits": int(res.hit.sum()), "build_s": img.stats.build_s, "trace_s": res.kernel_s,
         "mrays_per_s": len(rays) / res.kernel_s / 1e6 if res.kernel_s > 0 else None,
         "device": rt.name,
@@ -200,12 +241,14 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
 
 
 @cli.command()
-@ao_frame_options
+@render_frame_options
 @click.option("--out", "out_path", default="ao.png", show_default=True, type=click.Path(dir_okay=False),
               help="Image file: .png (8-bit sRGB) or .exr (float).")
 @build_options
+@format_options
 @device_option
-def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bins, leaf_size, cache_dir, device):
+def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bins, leaf_size, cache_dir,
+           two_level, vertex_layout, device):
     """Render an ambient-occlusion image (1 primary ray + SPP AO rays per pixel)."""
     import dataclasses
 
@@ -222,11 +265,12 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
     sc = load_scene(scene_name)
     cam = camera_for(sc)
     cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
-    img = _build(sc, accel, bins, leaf_size, cache_dir)
+    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     res = render_ao(sc, Tracer(img, rt), cam, AOParams(spp=spp, length=ao_length, seed=seed), progress=True)
     write_image(out_path, res.image)
     rays = res.primary_rays + res.ao_rays
-    click.echo(f"{out_path}: {cam.width}x{cam.height}, {sc.name} ({sc.triangle_count:,} triangles, {accel}), "
+    click.echo(f"{out_path}: {cam.width}x{cam.height}, {sc.name} ({sc.triangle_count:,} triangles, "
+               f"{_accel_name(accel, two_level)}, {vertex_layout} vertices), "
                f"{rays:,} rays in {res.trace_s:.2f} s kernel / {res.wall_s:.2f} s wall "
                f"({rays / max(res.trace_s, 1e-9) / 1e6:.2f} Mrays/s) on {rt.name}")
 

@@ -81,11 +81,13 @@ class Tracer:
         self.packet = packet
         depth = int(image.header["max_depth"])
         # Functional kernels are references, not the hardware: by default their stack holds the
-        # deepest path, so they never overflow; the engine has the spec's 32 entries.
-        self.stack_size = stack_size or max(32, -(-(depth + 1) // 8) * 8)
+        # deepest path (a node pushes all its children but one), so they never overflow; the
+        # engine has the spec's 32 entries.
+        deepest = (L.MAX_CHILDREN[image.layout] - 1) * depth + 1
+        self.stack_size = stack_size or max(32, -(-deepest // 8) * 8)
         self.buffer = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
-        defines = (("ACCEL", str(int(image.layout))), ("STACK_SIZE", str(self.stack_size)),
-                   ("PACKET", str(packet)))
+        defines = (("ACCEL", str(int(image.layout))), ("VERTEX_LAYOUT", str(int(image.vertex_layout))),
+                   ("STACK_SIZE", str(self.stack_size)), ("PACKET", str(packet)))
         self.kernel = rt.kernel("trace.cl", "trace", defines)
 
     def trace(self, rays: np.ndarray, any_hit: bool = False) -> TraceResult:

@@ -14,6 +14,7 @@ from rtecl import accel
 from rtecl import layouts as L
 from rtecl.accel import ACCELS, AccelImage, BuildParams, build, cache
 from rtecl.errors import InputError
+from rtecl.procedural import BUILTIN_SCENES
 from rtecl.scene import Scene
 
 
@@ -228,7 +229,7 @@ def test_cbvh_invariants(scene):
     _check_records(img, scene, visits)
     assert np.all(visits == 1)
     assert node_seen == list(range(len(img.nodes)))  # depth-first preorder, root 0
-    _check_leaf_ranges(leaf_ranges, scene.triangle_count, BuildParams().max_leaf_size)
+    _check_leaf_ranges(leaf_ranges, scene.triangle_count, img.params["max_leaf_size"])
     assert img.header["max_depth"] == levels == img.stats.max_depth
     assert img.stats.leaves == len(leaf_ranges)
 
@@ -253,9 +254,15 @@ def test_nbvh_children_adjacent_in_pair_preorder():
     assert nxt == len(img.nodes)
 
 
+def _for(name, n):
+    """A scene of about ``n`` triangles for structure ``name``: random triangles, or for a
+    two-level structure a small forest of shared trees."""
+    return BUILTIN_SCENES["foliage"](0.02) if name.endswith("2") else _random(n)
+
+
 @pytest.mark.parametrize("name", sorted(ACCELS))
 def test_sah_cost_and_determinism(name):
-    s = _random(300)
+    s = _for(name, 300)
     a, b = ACCELS[name](s, BuildParams()), ACCELS[name](s, BuildParams())
     assert np.array_equal(a.to_bytes(), b.to_bytes())
     assert a.stats.sah_cost > 1.0
@@ -263,13 +270,17 @@ def test_sah_cost_and_determinism(name):
     assert ACCELS[name](s, BuildParams(bins=2)).stats.nodes > 0
 
 
+@pytest.mark.parametrize("vertex_layout", ["copies", "indexed"])
 @pytest.mark.parametrize("name", sorted(ACCELS))
-def test_save_load_round_trip(name, tmp_path):
-    img = ACCELS[name](_random(100), BuildParams())
+def test_save_load_round_trip(name, vertex_layout, tmp_path):
+    img = ACCELS[name](_for(name, 100), BuildParams(vertex_layout=vertex_layout))
+    assert img.vertex_layout.name.lower() == vertex_layout == img.params["vertex_layout"]
     img.save(tmp_path / "img.npz")
     back = AccelImage.load(tmp_path / "img.npz")
     assert np.array_equal(back.to_bytes(), img.to_bytes())
     assert back.stats == img.stats and back.params == img.params
+    for f in ("nodes", "triangles", "vertices", "instances"):
+        assert getattr(back, f).tobytes() == getattr(img, f).tobytes()
 
 
 def test_build_cache_hit(tmp_path, monkeypatch):
@@ -301,6 +312,20 @@ def test_cache_key_and_folder(tmp_path, monkeypatch):
     assert cache.cache_path(s, "bkd", BuildParams(traversal_cost=1)) == p
     build(s, "bkd", progress=True)
     assert p.is_file()
+    # A two-level image depends on the instances too: moving one changes its key only.
+    import dataclasses
+
+    from rtecl.scene import Instance
+
+    forest = BUILTIN_SCENES["foliage"](0.02)
+    inst = list(forest.instances)
+    moved = inst[1].transform.copy()
+    moved[0, 3] += 1.0
+    inst[1] = Instance(inst[1].mesh, moved, inst[1].first, inst[1].count)
+    other = dataclasses.replace(forest, instances=tuple(inst))
+    assert cache.cache_path(forest, "bkd2", BuildParams(), two_level=True) != \
+        cache.cache_path(other, "bkd2", BuildParams(), two_level=True)
+    assert cache.cache_path(forest, "bkd", BuildParams()) == cache.cache_path(other, "bkd", BuildParams())
 
 
 def test_corrupt_cache_file_is_rebuilt(tmp_path):
@@ -313,13 +338,13 @@ def test_corrupt_cache_file_is_rebuilt(tmp_path):
 
 
 def test_unknown_accel():
-    with pytest.raises(InputError, match="bkd, nbvh, cbvh"):
+    with pytest.raises(InputError, match="'octree'.*bkd, bkd16, nbvh, cbvh, bvh4, cwbvh.*bkd2, bkd162, nbvh2"):
         build(_random(5), "octree")
 
 
 @pytest.mark.parametrize("field, value", [
-    ("bins", 1), ("bins", 2.5), ("max_leaf_size", 0), ("max_leaf_size", True),
-    ("max_leaf_size", 17),
+    ("bins", 1), ("bins", 2.5), ("bins", None), ("max_leaf_size", 0), ("max_leaf_size", True),
+    ("max_leaf_size", 17), ("vertex_layout", "shared"),
     ("traversal_cost", -1.0), ("intersection_cost", float("nan")), ("intersection_cost", 0),
 ])
 def test_bad_params(field, value):
@@ -332,8 +357,8 @@ def test_params_documented():
 
     for f in dataclasses.fields(BuildParams):
         assert f.metadata["unit"] and f.metadata["help"]
-    assert BuildParams().as_dict() == {"bins": 32, "max_leaf_size": 4,
-                                       "traversal_cost": 1.0, "intersection_cost": 1.0}
+    assert BuildParams().as_dict() == {"bins": 32, "max_leaf_size": None, "traversal_cost": 1.0,
+                                       "intersection_cost": 1.0, "vertex_layout": "copies"}
 
 
 def test_empty_scene():

@@ -43,14 +43,45 @@ def test_unknown_device(capsys):
 def test_scene_info(capsys, tmp_path):
     code, out, _ = run(capsys, "scene", "info", "tiny", "--json", str(tmp_path / "i.json"))
     assert code == 0
-    for accel in ("bkd", "nbvh", "cbvh"):
-        assert accel in out
     info = json.loads((tmp_path / "i.json").read_text())
+    # Every structure; no two-level ones, as tiny shares no mesh.
+    assert list(info["accels"]) == ["bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh"]
+    for accel in info["accels"]:
+        assert f"\n{accel:6} " in out
     assert info["triangles"] > 0 and info["accels"]["bkd"]["leaves"] == info["triangles"]
+    assert info["accels"]["bkd16"]["bytes"] < info["accels"]["bkd"]["bytes"]
+    assert info["accels"]["cwbvh"]["params"]["max_leaf_size"] == 3
     for method in ("cost", "greedy", "merged"):
         tl = info["accels"]["nbvh"]["treelets"][method]
         assert tl["treelets"] >= 1 and 0 < tl["mean_fill"] <= 1 and tl["bytes_p25"] <= tl["bytes_p75"]
         assert f"{method:6} treelets of 32 kB" in out
+
+
+def test_scene_info_two_level_and_indexed(capsys, tmp_path):
+    code, out, err = run(capsys, "scene", "info", "foliage:0.02", "--accel", "cwbvh", "--accel", "bkd16",
+                         "--two-level", "--vertex-layout", "indexed", "--json", str(tmp_path / "i.json"))
+    assert code == 0, err
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert list(info["accels"]) == ["cwbvh2", "bkd162"]
+    for rec in info["accels"].values():
+        assert rec["params"]["two_level"] and rec["params"]["vertex_layout"] == "indexed"
+    assert "40 instances of shared bottom trees" in out
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--accel", "octree"], ["octree", "bkd16", "cwbvh"]),
+    (["--accel", "cwbvh", "--leaf-size", "4"], ["max_leaf_size", "1 to 3", "got 4"]),
+    (["--accel", "bvh4", "--leaf-size", "17"], ["max_leaf_size", "1 to 16", "17"]),
+    (["--accel", "bvh4", "--two-level"], ["tiny", "2 or more instances"]),
+    (["--accel", "bkd2", "--two-level"], ["bkd2", "two-level already"]),
+])
+def test_bad_structure_options(capsys, args, words):
+    code, _, err = run(capsys, "scene", "info", "tiny", *args)
+    if "octree" in args:  # click's own choice check: one line too, exit status 2
+        assert code == 2 and all(w in err for w in words)
+        return
+    line = one_line_error(code, err)
+    assert all(w in line for w in words), line
 
 
 def test_unknown_scene(capsys):
@@ -69,8 +100,8 @@ def test_trace_roundtrip(capsys, tmp_path):
     np.save(tmp_path / "rays.npy", rays)
     out = tmp_path / "hits.npz"
     js = tmp_path / "t.json"
-    code, _, err = run(capsys, "trace", "--scene", "cube", "--accel", "cbvh", "--rays", str(tmp_path / "rays.npy"),
-                       "--out", str(out), "--json", str(js))
+    code, _, err = run(capsys, "trace", "--scene", "cube", "--accel", "cwbvh", "--vertex-layout", "indexed",
+                       "--rays", str(tmp_path / "rays.npy"), "--out", str(out), "--json", str(js))
     assert code == 0, err
     with np.load(out) as z:
         assert z["t"].dtype == np.float32 and z["prim"].dtype == np.int32
@@ -78,6 +109,7 @@ def test_trace_roundtrip(capsys, tmp_path):
         assert np.isfinite(z["t"]).all()
     report = json.loads(js.read_text())
     assert report["rays"] == 1000 and report["trace_s"] > 0 and report["mrays_per_s"] > 0
+    assert report["accel"] == "cwbvh" and report["vertex_layout"] == "indexed"
     assert {"build_s", "device"} <= report.keys()
 
 

@@ -50,3 +50,55 @@ def test_noderef_range_checked():
         L.NodeRef.make_inner(L.NodeRef.INDEX_MASK + 1)
     with pytest.raises(ValueError):
         L.NodeRef.make_leaf(-1)
+
+
+def test_leaf_range_round_trip_and_limits():
+    first, count = np.array([0, 5, (1 << 26) - 1]), np.array([1, 16, 7])
+    ref = L.NodeRef.make_leaf_range(first, count)
+    assert (L.NodeRef.kind(ref) == L.NodeRef.TRIANGLE).all()
+    f, c = L.NodeRef.leaf_range(ref)
+    assert list(f) == list(first) and list(c) == list(count)
+    assert int(L.NodeRef.make_leaf_range(3, 2)) == (1 << 30) | 3 << 4 | 1  # kernels/trav.h MAKE_LEAF_RANGE
+    for bad in [(0, 0), (0, 17), (1 << 26, 1), (-1, 1)]:
+        with pytest.raises(ValueError, match="out of range"):
+            L.NodeRef.make_leaf_range(*bad)
+
+
+def test_nbvh_meta_round_trip():
+    inner, leaf, inst = L.NbvhMeta.make_inner(2), L.NbvhMeta.make_leaf(5), L.NbvhMeta.make_instance()
+    assert int(inner) == 2 and int(leaf) == 5 << 2 and int(inst) == 3
+    assert L.NbvhMeta.is_inner(inner) and not L.NbvhMeta.is_inner(leaf) and not L.NbvhMeta.is_inner(inst)
+    assert L.NbvhMeta.count(leaf) == 5 and L.NbvhMeta.axis(inner) == 2 and L.NbvhMeta.count(inst) == 0
+    with pytest.raises(ValueError, match="split axis 3 out of range 0..2"):
+        L.NbvhMeta.make_inner(3)
+    with pytest.raises(ValueError, match="leaf triangle count 17"):
+        L.NbvhMeta.make_leaf(17)
+
+
+def test_bkd16_frame_round_trip():
+    base = np.array([1.0, -2.5, 0.0], np.float32)
+    frame = L.Bkd16Frame.make(base, [0, 1, 2], [1, 127, 254])
+    assert frame.dtype == np.uint32 and int(frame[0]) == 0x3F800000 | 0 << 8 | 1
+    np.testing.assert_array_equal(L.Bkd16Frame.base(frame), base)
+    assert list(L.Bkd16Frame.axis(frame)) == [0, 1, 2] and list(L.Bkd16Frame.exponent(frame)) == [1, 127, 254]
+    assert L.grid_step(127) == 1.0 and L.grid_step(1) == np.float32(2.0 ** -126)
+    with pytest.raises(ValueError, match="below bit 10"):
+        L.Bkd16Frame.make(np.float32(1.1), 0, 127)
+    with pytest.raises(ValueError, match="grid exponent 0 out of range 1..254"):
+        L.Bkd16Frame.make(np.float32(1.0), 0, 0)
+
+
+def test_cwbvh_meta_round_trip():
+    # Ylitie et al.'s bytes: inner 0b001 << 5 | 24 + slot; a leaf's count in unary from bit 5.
+    assert int(L.CwbvhMeta.make_inner(3)) == 0b00111011
+    assert [int(L.CwbvhMeta.make_leaf(k, 5)) for k in (1, 2, 3)] == [0b00100101, 0b01100101, 0b11100101]
+    assert int(L.CwbvhMeta.make_instance(7)) == 0b01000111
+    metas = np.array([0, 0b00111011, 0b01100101, 0b01000111], np.uint8)
+    kinds = L.CwbvhMeta.kind(metas, np.array([False, True, False, False]))
+    assert list(kinds) == [L.CwbvhMeta.EMPTY, L.CwbvhMeta.INNER, L.CwbvhMeta.TRIANGLES, L.CwbvhMeta.INSTANCE]
+    assert int(L.CwbvhMeta.count(metas[2])) == 2 and int(L.CwbvhMeta.offset(metas[2])) == 5
+    for make, args, what in [(L.CwbvhMeta.make_leaf, (4, 0), "leaf triangle count 4 out of range 1..3"),
+                             (L.CwbvhMeta.make_leaf, (1, 24), "leaf offset 24 out of range 0..23"),
+                             (L.CwbvhMeta.make_inner, (8,), "child slot 8 out of range 0..7")]:
+        with pytest.raises(ValueError, match=what):
+            make(*args)

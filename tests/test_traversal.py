@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rtecl.accel import build
+from rtecl.accel import BuildParams, build
 from rtecl.camera import camera_for
 from rtecl.errors import InputError
 from rtecl.procedural import BUILTIN_SCENES
@@ -13,7 +13,7 @@ from rtecl.trace import StackOverflowError, Tracer, validate_rays
 
 from raygen import random_rays
 
-ACCELS = ("bkd", "nbvh", "cbvh")
+ACCELS = ("bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh")
 
 
 def soup(n, seed, spread=0.15):
@@ -32,25 +32,35 @@ TINY = {
 }
 
 
-@pytest.mark.parametrize("packet", [1, 4])
-@pytest.mark.parametrize("accel", ACCELS)
-@pytest.mark.parametrize("name", sorted(TINY))
-def test_brute_force_exact(rt, name, accel, packet):
-    sc = TINY[name]()
+def _exact(rt, sc, accel, packet, params=None):
+    """Closest and any hits of random rays (some short, some starting late) equal brute force."""
     lo, hi = sc.bounds
     rng = np.random.default_rng(7)
     rays = random_rays(3000, lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo), rng)
     rays[::3, 7] = 0.05 + rng.uniform(0, 1.0, len(rays[::3])) * np.linalg.norm(hi - lo)
     rays[1::5, 3] = 0.05
     t, p, u, v = brute_force(sc, rays)
-    res = Tracer(build(sc, accel), rt, packet=packet).trace(rays)
+    tracer = Tracer(build(sc, accel, params), rt, packet=packet)
+    res = tracer.trace(rays)
     assert (p >= 0).any()
     np.testing.assert_array_equal(res.prim, p)
     np.testing.assert_array_equal(res.t, t)
     np.testing.assert_array_equal(res.u, u)
     np.testing.assert_array_equal(res.v, v)
-    anyhit = Tracer(build(sc, accel), rt, packet=packet).trace(rays, any_hit=True)
-    np.testing.assert_array_equal(anyhit.hit, p >= 0)
+    np.testing.assert_array_equal(tracer.trace(rays, any_hit=True).hit, p >= 0)
+
+
+@pytest.mark.parametrize("packet", [1, 4])
+@pytest.mark.parametrize("accel", ACCELS)
+@pytest.mark.parametrize("name", sorted(TINY))
+def test_brute_force_exact(rt, name, accel, packet):
+    _exact(rt, TINY[name](), accel, packet)
+
+
+@pytest.mark.parametrize("packet", [1, 4])
+@pytest.mark.parametrize("accel", ACCELS)
+def test_indexed_vertices_brute_force_exact(rt, accel, packet):
+    _exact(rt, TINY["soup300"](), accel, packet, BuildParams(vertex_layout="indexed"))
 
 
 def _embree(scene, rays):

@@ -17,6 +17,8 @@ from rtecl.procedural import BUILTIN_SCENES
 sys.path.insert(0, str(Path(__file__).parent))
 import treelet_reference  # noqa: E402
 
+ALL = ["bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh"]
+
 
 def _hand_tree():
     # 0 -> (1, 2), 1 -> (3, 4), 2 -> (5, 6); one 32 B node each; visit probabilities below.
@@ -51,11 +53,12 @@ def test_first_fit_by_hand():
     assert list(first_fit(np.array([5, 3, 4, 2, 6, 1]), 8)) == [0, 0, 1, 1, 2, 1]
 
 
-@pytest.mark.parametrize("accel", ["bkd", "nbvh", "cbvh"])
+@pytest.mark.parametrize("accel", ALL)
 @pytest.mark.parametrize("budget", [64, 512, 4096])
 @pytest.mark.parametrize("charge", [0.0, 0.01])
 def test_cuts_equal_the_one_unit_at_a_time_reference(accel, budget, charge):
     img = build(BUILTIN_SCENES["room"](0.005), accel)
+    budget = _budget(img, budget)
     units = units_of(topology.node_tree(img), img.nodes.dtype.itemsize)
     lists = greedy_lists(units, budget, charge)
     assert list(top_down(units, lists, lists.length)) == treelet_reference.top_down(units, budget)
@@ -72,21 +75,32 @@ def test_cuts_equal_the_one_unit_at_a_time_reference(accel, budget, charge):
     assert list(cut(units, budget, charge)) == treelet_reference.top_down(units, budget, lists.take)
 
 
+def _budget(img, budget):
+    """``budget``, or the largest node group where that is more (a treelet holds one at least)."""
+    return max(budget, int(units_of(topology.node_tree(img), img.nodes.dtype.itemsize).bytes.max()))
+
+
 def _child_slots(img):
-    """Child node index in each of a node's two slots (-1: none)."""
+    """Child node index in each of a node's slots (-1: none), read from the records as the
+    kernels read them."""
     nodes, n = img.nodes, len(img.nodes)
-    out = np.full((n, 2), -1, np.int64)
-    if img.layout == L.Layout.BKD:
-        for c in range(2):
+    out = np.full((n, L.MAX_CHILDREN[img.layout]), -1, np.int64)
+    if img.layout in (L.Layout.BKD, L.Layout.BKD16, L.Layout.BVH4):
+        for c in range(out.shape[1]):
             ref = nodes["child"][:, c]
-            inner = L.NodeRef.kind(ref) == L.NodeRef.INNER
+            inner = (L.NodeRef.kind(ref) == L.NodeRef.INNER) & (ref != 0)  # bvh4: 0 is an empty slot
             out[inner, c] = L.NodeRef.index(ref[inner])
+    elif img.layout == L.Layout.CWBVH:
+        for c in range(8):
+            inner = (nodes["imask"] >> c) & 1 == 1
+            below = np.array([bin(int(m) & ((1 << c) - 1)).count("1") for m in nodes["imask"]])
+            out[inner, c] = (nodes["child_base"] + below)[inner]
     elif img.layout == L.Layout.CBVH:
         for c in range(2):
             inner = (nodes[f"count{c}"] == 0) & (nodes[f"ref{c}"] != 0)
             out[inner, c] = nodes[f"ref{c}"][inner]
     else:
-        inner = (nodes["meta"] >> 2) == 0
+        inner = L.NbvhMeta.is_inner(nodes["meta"])
         out[inner, 0] = nodes["index"][inner]
         out[inner, 1] = nodes["index"][inner] + 1
     return out
@@ -107,7 +121,7 @@ def _same_tree(a, b):
             assert perm[i] == j
             continue
         perm[i] = j
-        for s in range(2):
+        for s in range(ka.shape[1]):
             assert (ka[i, s] < 0) == (kb[j, s] < 0)
             if ka[i, s] >= 0:
                 todo.append((ka[i, s], kb[j, s]))
@@ -117,11 +131,12 @@ def _same_tree(a, b):
     assert remapped.tobytes() == b.nodes.tobytes()
 
 
-@pytest.mark.parametrize("accel", ["bkd", "nbvh", "cbvh"])
+@pytest.mark.parametrize("accel", ALL)
 @pytest.mark.parametrize("budget", [64, 1024, 32768])
 @pytest.mark.parametrize("method", PARTITIONS)
 def test_partition_covers_fits_and_connects(accel, budget, method):
     img = build(BUILTIN_SCENES["room"](0.02), accel)
+    budget = _budget(img, budget)
     relaid, tl = partition(img, budget, method)
     n = len(relaid.nodes)
     assert tl.starts[0] == 0 and tl.starts[-1] == n and np.all(np.diff(tl.starts) > 0)
@@ -154,11 +169,12 @@ def test_cost_cut_has_few_tiny_treelets():
     assert cost.summary()["treelets"] == cost.count and cost.summary()["partition"] == "cost"
 
 
-def test_two_level_image_keeps_its_bottom_trees():
-    img = build(BUILTIN_SCENES["foliage"](0.05), "bkd2")
+@pytest.mark.parametrize("accel", [a + "2" for a in ALL])
+def test_two_level_image_keeps_its_bottom_trees(accel):
+    img = build(BUILTIN_SCENES["foliage"](0.05), accel)
     assert len(img.instances)
     for method in PARTITIONS:
-        relaid, tl = partition(img, 1024, method)
+        relaid, tl = partition(img, _budget(img, 1024), method)
         _same_tree(img, relaid)
         roots = L.NodeRef.index(relaid.instances["root"])
         if method != "merged":  # a bottom root always roots a treelet

@@ -1,12 +1,12 @@
-"""The two-level B-KD tree: shared bottom trees, hits equal to the flattened scene's, the engine
-equal to the functional kernels, matrix rows fetched through the vertex cache."""
+"""Two-level images of every structure: shared bottom trees, hits equal to the flattened scene's,
+the engine equal to the functional kernels, matrix rows fetched through the vertex cache."""
 
 import numpy as np
 import pytest
 import trimesh
 
 import raygen
-from rtecl.accel import build
+from rtecl.accel import STRUCTURES, BuildParams, build
 from rtecl.engine import EngineConfig
 from rtecl.engine.frame import run_frame
 from rtecl.engine.machine import Engine
@@ -21,8 +21,10 @@ def forest():
     return BUILTIN_SCENES["foliage"](0.05)
 
 
-def _compare(rt, scene, rays):
-    flat, two = Tracer(build(scene, "bkd"), rt).trace(rays), Tracer(build(scene, "bkd2"), rt).trace(rays)
+def _compare(rt, scene, rays, accel="bkd", params=None):
+    """Trace ``rays`` flat and two-level (built with ``params``); returns both results."""
+    flat = Tracer(build(scene, accel), rt).trace(rays)
+    two = Tracer(build(scene, accel + "2", params), rt).trace(rays)
     both = flat.hit & two.hit
     # Rays transformed into object space round differently: t agrees to 1e-4 of the distance (or
     # of a thousandth of the scene, for hits next to the origin) on all but grazing hits, to 1e-3
@@ -32,31 +34,35 @@ def _compare(rt, scene, rays):
         err = np.where(both, np.abs(flat.t - two.t) / scale, 0.0)
     agree = (flat.hit == two.hit) & (err <= 1e-3) & ((flat.prim == two.prim) | both)
     assert agree.mean() >= 0.9999 and (err <= 1e-4).mean() >= 0.9999
-    a, b = Tracer(build(scene, "bkd"), rt).trace(rays, any_hit=True), Tracer(build(scene, "bkd2"), rt).trace(rays, any_hit=True)
+    a = Tracer(build(scene, accel), rt).trace(rays, any_hit=True)
+    b = Tracer(build(scene, accel + "2", params), rt).trace(rays, any_hit=True)
     assert (a.hit == b.hit).mean() >= 0.9999
     return flat, two
 
 
-def test_forest_shares_bottom_trees_and_hits_like_the_flat_scene(rt, forest):
-    img = build(forest, "bkd2")
+@pytest.mark.parametrize("accel", STRUCTURES)
+def test_forest_shares_bottom_trees_and_hits_like_the_flat_scene(rt, forest, accel):
+    img = build(forest, accel + "2")
     assert len(img.instances) == 40 and len(img.triangles) < forest.triangle_count / 5
     assert set(np.unique(img.instances["prim_base"])) == {i.first for i in forest.instances if i.mesh.startswith("tree")}
     lo, hi = forest.bounds
     rays = raygen.random_rays(100_000, lo, hi, np.random.default_rng(1))
-    flat, _ = _compare(rt, forest, rays)
+    flat, _ = _compare(rt, forest, rays, accel)
     assert flat.hit.mean() > 0.2
 
 
-def test_city_of_many_instances(rt):
+@pytest.mark.parametrize("accel", STRUCTURES)
+def test_city_of_many_instances(rt, accel):
     city = BUILTIN_SCENES["city"](0.3)
-    img = build(city, "bkd2")
+    img = build(city, accel + "2")
     assert len(img.instances) == 400 and len(img.triangles) < city.triangle_count / 20
     lo, hi = city.bounds
-    flat, _ = _compare(rt, city, raygen.random_rays(50_000, lo, hi, np.random.default_rng(4)))
+    flat, _ = _compare(rt, city, raygen.random_rays(50_000, lo, hi, np.random.default_rng(4)), accel)
     assert flat.hit.mean() > 0.3
 
 
-def test_gltf_instances(rt, tmp_path):
+@pytest.mark.parametrize("accel", STRUCTURES)
+def test_gltf_instances(rt, tmp_path, accel):
     box = trimesh.creation.icosphere(subdivisions=2)
     scene = trimesh.Scene()
     scene.add_geometry(box, geom_name="ball", node_name="n0")
@@ -68,14 +74,16 @@ def test_gltf_instances(rt, tmp_path):
     path = tmp_path / "balls.glb"
     path.write_bytes(scene.export(file_type="glb"))
     sc = load_mesh_file(path)
-    img = build(sc, "bkd2")
+    indexed = BuildParams(vertex_layout="indexed")
+    img = build(sc, accel + "2", indexed)
     assert len(img.instances) == 3 and len(img.triangles) == len(box.faces)
     lo, hi = sc.bounds
-    _compare(rt, sc, raygen.random_rays(20_000, lo - 1, hi + 1, np.random.default_rng(2)))
+    _compare(rt, sc, raygen.random_rays(20_000, lo - 1, hi + 1, np.random.default_rng(2)), accel, indexed)
 
 
-def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest):
-    img = build(forest, "bkd2")
+@pytest.mark.parametrize("accel", ["bkd2", "nbvh2", "cbvh2"])
+def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest, accel):
+    img = build(forest, accel)
     lo, hi = forest.bounds
     rays = raygen.random_rays(4000, lo, hi, np.random.default_rng(3))
     sh = RayList(rays, np.zeros(len(rays), bool))
@@ -89,8 +97,9 @@ def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest):
     assert c["l1_vertex_access"] == 3 * c["geom_passes"]
 
 
-def test_engine_with_treelets_on_two_levels(rt, forest):
-    img = build(forest, "bkd2")
+@pytest.mark.parametrize("accel", ["bkd2", "nbvh2", "cbvh2"])
+def test_engine_with_treelets_on_two_levels(rt, forest, accel):
+    img = build(forest, accel)
     lo, hi = forest.bounds
     rays = raygen.random_rays(4000, lo, hi, np.random.default_rng(6))
     any_hit = np.zeros(len(rays), bool)

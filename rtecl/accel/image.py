@@ -27,11 +27,13 @@ class BuildStats:
 
 @dataclasses.dataclass(frozen=True)
 class AccelImage:
-    """Header, node records and triangle records of one structure, plus its build statistics.
+    """Header, node records, triangle records and (vertex layout INDEXED) shared vertices of one
+    structure, plus its build statistics.
 
-    ``nodes`` has the layout's node dtype, ``triangles`` the TRIANGLE dtype in leaf order,
-    ``instances`` INSTANCE records (two-level images only).
-    ``params`` are the builder parameters it was built with (part of the cache key).
+    ``nodes`` has the layout's node dtype, ``triangles`` the vertex layout's triangle dtype in
+    leaf order (TRIANGLE or TRI_INDEX), ``vertices`` VERTEX records (INDEXED only), ``instances``
+    INSTANCE records (two-level images only). ``params`` are the builder parameters it was built
+    with (part of the cache key).
     """
 
     layout: L.Layout
@@ -41,64 +43,90 @@ class AccelImage:
     stats: BuildStats
     params: dict
     instances: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, L.INSTANCE))
+    vertices: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, L.VERTEX))
 
     @staticmethod
     def assemble(layout, nodes, triangles, root, max_depth, lo, hi, stats, params,
-                 instances=None) -> "AccelImage":
-        """Fill in the header (offsets, counts) for node and triangle records."""
+                 instances=None, vertices=None) -> "AccelImage":
+        """Fill in the header (offsets, counts) for the records; ``triangles`` are TRIANGLE
+        records (vertex layout COPIES) or TRI_INDEX records naming ``vertices`` (INDEXED)."""
         layout = L.Layout(layout)
-        if nodes.dtype != L.NODE_DTYPES[layout] or triangles.dtype != L.TRIANGLE:
+        vertex_layout = next((k for k, dt in L.TRIANGLE_DTYPES.items() if dt == triangles.dtype), None)
+        if nodes.dtype != L.NODE_DTYPES[layout] or vertex_layout is None:
             raise TypeError("nodes/triangles do not have the layout's dtypes")
+        vertices = np.zeros(0, L.VERTEX) if vertices is None else vertices
+        if vertex_layout == L.VertexLayout.COPIES and len(vertices):
+            raise TypeError("TRIANGLE records carry their vertices: no shared vertices go with them")
         h = np.zeros((), L.IMAGE_HEADER)
         h["magic"] = L.IMAGE_MAGIC
         h["layout"] = int(layout)
+        h["vertex_layout"] = int(vertex_layout)
         h["node_count"] = len(nodes)
         h["tri_count"] = len(triangles)
         h["node_offset"] = L.align_up(L.IMAGE_HEADER.itemsize)
         h["tri_offset"] = L.align_up(int(h["node_offset"]) + nodes.nbytes)
+        end = L.align_up(int(h["tri_offset"]) + triangles.nbytes)
+        if len(vertices):
+            h["vert_offset"], h["vert_count"] = end, len(vertices)
+            end = L.align_up(end + vertices.nbytes)
         h["root"] = root
         h["max_depth"] = max_depth
         h["lo"] = lo
         h["hi"] = hi
         instances = np.zeros(0, L.INSTANCE) if instances is None else instances
-        h["inst_offset"] = L.align_up(int(h["tri_offset"]) + triangles.nbytes)
+        h["inst_offset"] = end
         h["inst_count"] = len(instances)
-        total = L.align_up(int(h["inst_offset"]) + instances.nbytes)
+        total = L.align_up(end + instances.nbytes)
         stats = dataclasses.replace(stats, bytes=total)
-        return AccelImage(layout, h, nodes, triangles, stats, dict(params), instances)
+        return AccelImage(layout, h, nodes, triangles, stats, dict(params), instances, vertices)
+
+    @property
+    def vertex_layout(self) -> L.VertexLayout:
+        return L.VertexLayout(int(self.header["vertex_layout"]))
 
     @property
     def nbytes(self) -> int:
         return L.align_up(int(self.header["inst_offset"]) + self.instances.nbytes)
 
+    def _sections(self):
+        """(header offset field, records) of every record section after the header."""
+        return (("node_offset", self.nodes), ("tri_offset", self.triangles),
+                ("vert_offset", self.vertices), ("inst_offset", self.instances))
+
     def to_bytes(self) -> np.ndarray:
         """The image as one uint8 array: what the device buffer holds, byte for byte."""
         buf = np.zeros(self.nbytes, np.uint8)
         buf[: L.IMAGE_HEADER.itemsize] = np.frombuffer(self.header.tobytes(), np.uint8)
-        no, to = int(self.header["node_offset"]), int(self.header["tri_offset"])
-        buf[no : no + self.nodes.nbytes] = self.nodes.view(np.uint8).reshape(-1)
-        buf[to : to + self.triangles.nbytes] = self.triangles.view(np.uint8).reshape(-1)
-        io = int(self.header["inst_offset"])
-        buf[io : io + self.instances.nbytes] = self.instances.view(np.uint8).reshape(-1)
+        for field, records in self._sections():
+            at = int(self.header[field])
+            buf[at : at + records.nbytes] = records.view(np.uint8).reshape(-1)
         return buf
 
     @staticmethod
     def from_bytes(buf: np.ndarray, stats: BuildStats, params: dict) -> "AccelImage":
-        """Inverse of ``to_bytes``; checks the magic and the layout."""
+        """Inverse of ``to_bytes``; checks the magic and the layouts."""
         buf = np.ascontiguousarray(buf, dtype=np.uint8)
         h = np.frombuffer(buf[: L.IMAGE_HEADER.itemsize].tobytes(), L.IMAGE_HEADER)[0]
         if int(h["magic"]) != L.IMAGE_MAGIC:
             raise ValueError("not an rtecl acceleration-structure image (bad magic)")
         layout = L.Layout(int(h["layout"]))
-        ndt = L.NODE_DTYPES[layout]
-        no, to = int(h["node_offset"]), int(h["tri_offset"])
-        nodes = np.frombuffer(buf[no : no + int(h["node_count"]) * ndt.itemsize].tobytes(), ndt)
-        tris = np.frombuffer(
-            buf[to : to + int(h["tri_count"]) * L.TRIANGLE.itemsize].tobytes(), L.TRIANGLE
-        )
-        io = int(h["inst_offset"])
-        inst = np.frombuffer(buf[io : io + int(h["inst_count"]) * L.INSTANCE.itemsize].tobytes(), L.INSTANCE)
-        return AccelImage(layout, np.array(h), nodes.copy(), tris.copy(), stats, dict(params), inst.copy())
+
+        def records(offset, count, dtype):
+            at = int(h[offset])
+            return np.frombuffer(buf[at : at + int(h[count]) * dtype.itemsize].tobytes(), dtype).copy()
+
+        tri_dtype = L.TRIANGLE_DTYPES[L.VertexLayout(int(h["vertex_layout"]))]
+        return AccelImage(layout, np.array(h), records("node_offset", "node_count", L.NODE_DTYPES[layout]),
+                          records("tri_offset", "tri_count", tri_dtype), stats, dict(params),
+                          records("inst_offset", "inst_count", L.INSTANCE),
+                          records("vert_offset", "vert_count", L.VERTEX))
+
+    def triangle_vertices(self) -> np.ndarray:
+        """Every triangle record's vertices, float32 (T, 3, 3), in record order, either layout."""
+        t = self.triangles
+        if self.vertex_layout == L.VertexLayout.INDEXED:
+            return self.vertices["p"][t["v"]]
+        return np.stack([t["v0"], t["v1"], t["v2"]], axis=1)
 
     def save(self, path) -> None:
         """Write the image to an ``.npz`` (no pickles)."""

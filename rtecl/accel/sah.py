@@ -14,12 +14,9 @@ its traversal clips rays along that one axis only) and how large a leaf may be.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 
-from rtecl import layouts as L
-from rtecl.accel.image import AccelImage, BuildStats
 from rtecl.errors import InputError
 
 _LOW32 = np.int64(0xFFFFFFFF)
@@ -345,26 +342,3 @@ def _excl_cumsum(a: np.ndarray, total: bool = False) -> np.ndarray:
 def _notify(on_level, leaf_counts: np.ndarray) -> None:
     if on_level is not None:
         on_level(int(leaf_counts.sum()))
-
-
-def triangle_records(scene, order: np.ndarray) -> np.ndarray:
-    """TRIANGLE records of the scene triangles ``order`` (leaf order), pads zero."""
-    rec = np.zeros(len(order), L.TRIANGLE)
-    tris = scene.triangles[order]
-    rec["v0"], rec["v1"], rec["v2"] = tris[:, 0], tris[:, 1], tris[:, 2]
-    rec["prim"] = scene.prim_ids[order]
-    return rec
-
-
-def finish(layout, scene, tree: Tree, model: CostModel, nodes, root, max_depth: int,
-           t0: float, params) -> AccelImage:
-    """The image of a laid-out tree: triangle records in leaf order, statistics, header.
-
-    ``t0`` is the ``time.perf_counter()`` at which the build started.
-    """
-    tris = triangle_records(scene, tree.order)
-    stats = BuildStats(nodes=len(nodes), leaves=int(tree.is_leaf.sum()), max_depth=max_depth,
-                       bytes=0, sah_cost=tree.sah_cost(model), build_s=time.perf_counter() - t0)
-    return AccelImage.assemble(layout, nodes, tris, root=root, max_depth=max_depth,
-                               lo=tree.lo[0], hi=tree.hi[0], stats=stats,
-                               params=params.as_dict())

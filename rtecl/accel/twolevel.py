@@ -1,12 +1,13 @@
-"""Two-level B-KD tree (SPEC §2): a top tree whose leaves hold a triangle or an instance, a
-world-to-object matrix and a pointer to a bottom tree shared by every instance of a mesh.
+"""Two-level images (SPEC §2) of any structure: a top tree whose leaves hold a triangle or an
+instance (a world-to-object matrix and a pointer to a bottom tree shared by every instance of a
+mesh), then the bottom trees, all in one image of the structure's layout.
 
-Rule: a mesh that two or more instances place (with two or more triangles) gets one bottom tree (built from its object-space
-triangles) and each of its instances becomes one top-tree leaf; everything else (meshes placed
-once, geometry without instances) is triangles of the top tree. The top tree is built by the same
-binned SAH over triangles and instance boxes (an instance is charged as one leaf). A hit's index
-is the instance's first file index plus the bottom triangle's own, so results equal those of the
-flattened scene.
+Rule: a mesh that two or more instances place (with two or more triangles) gets one bottom tree
+(built from its object-space triangles) and each of its instances becomes one top-tree leaf;
+everything else (meshes placed once, geometry without instances) is triangles of the top tree.
+The top tree is built by the same binned SAH over triangles and instance boxes, one primitive
+per leaf (an instance is charged as one leaf). A hit's index is the instance's first file index
+plus the bottom triangle's own, so results equal those of the flattened scene.
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ import numpy as np
 
 from rtecl import layouts as L
 from rtecl.accel import sah
-from rtecl.accel.bkd import build_bkd
-from rtecl.accel.image import AccelImage, BuildStats
 from rtecl.accel.params import BuildParams
+from rtecl.accel.structures import Structure
+from rtecl.accel.subtree import Subtree, assemble, triangle_records
+from rtecl.errors import InputError
 from rtecl.loaders import degenerate
 from rtecl.scene import Scene
 
@@ -37,11 +39,15 @@ def shared_meshes(scene: Scene) -> list[str]:
             and int((~degenerate(scene.objects[m])).sum()) >= 2]
 
 
-def _bottom(name: str, tris: np.ndarray, params: BuildParams) -> AccelImage:
-    keep = ~degenerate(tris)
-    sub = Scene(name, f"object:{name}", np.ascontiguousarray(tris[keep]),
-                np.flatnonzero(keep).astype(np.int32), len(tris), int((~keep).sum()))
-    return build_bkd(sub, params)
+def require_shared(scene: Scene, structure: Structure) -> list[str]:
+    """``shared_meshes(scene)``; refuses a scene that has none (nothing to build two levels of)."""
+    shared = shared_meshes(scene)
+    if not shared:
+        raise InputError(
+            f"scene {scene.name}: two-level {structure.name} needs a mesh placed by 2 or more instances "
+            f"(with 2 or more non-degenerate triangles); its {len(scene.instances)} instances place "
+            f"{len({i.mesh for i in scene.instances})} meshes, none of them shared")
+    return shared
 
 
 def _world_box(lo, hi, transform):
@@ -53,79 +59,67 @@ def _world_box(lo, hi, transform):
     return wlo - pad, whi + pad
 
 
-def build_bkd2(scene: Scene, params: BuildParams | None = None, *, on_level=None) -> AccelImage:
-    """Build the two-level B-KD tree of ``scene`` as one image (``Layout.BKD`` with instances)."""
+def _world_to_object(scene: Scene, k: int, inst) -> np.ndarray:
+    """The three rows of instance k's inverse transform; refuses a singular transform."""
+    det = float(np.linalg.det(inst.transform[:3, :3]))
+    if not np.isfinite(det) or abs(det) < 1e-30:
+        raise InputError(f"scene {scene.name}: instance {k} of mesh {inst.mesh!r} has a singular transform "
+                         f"(determinant {det:.3g}; two-level needs |determinant| > 1e-30 to take rays "
+                         f"into object space)")
+    return np.linalg.inv(inst.transform)[:3, :4]
+
+
+def build_two_level(scene: Scene, structure: Structure, params: BuildParams | None = None, *,
+                    on_level=None):
+    """Build the two-level ``structure`` image of ``scene``."""
     t0 = time.perf_counter()
     params = params or BuildParams()
-    shared = shared_meshes(scene)
-    bottoms = {m: _bottom(m, scene.objects[m], params) for m in shared}
-    placed = [i for i in scene.instances if i.mesh in bottoms]
+    shared = require_shared(scene, structure)
+    model = structure.model(params)
+    bottoms = {}
+    for m in shared:
+        keep = ~degenerate(scene.objects[m])
+        tris = np.ascontiguousarray(scene.objects[m][keep])
+        bottoms[m] = (sah.build_tree(tris, model, params.bins), tris, np.flatnonzero(keep).astype(np.int32))
+    placed = [(k, i) for k, i in enumerate(scene.instances) if i.mesh in bottoms]
+    rows = [_world_to_object(scene, k, i) for k, i in placed]
     covered = np.zeros(scene.input_triangles, bool)
-    for inst in placed:
+    for _, inst in placed:
         covered[inst.first:inst.first + inst.count] = True
     top = ~covered[scene.prim_ids]
     top_tris, top_ids = scene.triangles[top], scene.prim_ids[top]
-    boxes = [_world_box(bottoms[i.mesh].header["lo"], bottoms[i.mesh].header["hi"], i.transform) for i in placed]
+    boxes = [_world_box(bottoms[i.mesh][0].lo[0], bottoms[i.mesh][0].hi[0], i.transform) for _, i in placed]
     # An instance enters the SAH as the "triangle" (lo, hi, hi): its box and its centre.
     pseudo = np.array([[lo, hi, hi] for lo, hi in boxes], np.float32).reshape(-1, 3, 3)
-    prims = np.concatenate([top_tris, pseudo])
     n_tri = len(top_tris)
-    model = sah.CostModel(effective_boxes=True, max_leaf_size=1, traversal_cost=params.traversal_cost,
-                          intersection_cost=params.intersection_cost)
-    tree = sah.build_tree(prims, model, params.bins, on_level)
+    top_model = structure.model(params, max_leaf_size=1)
+    tree = sah.build_tree(np.concatenate([top_tris, pseudo]), top_model, params.bins, on_level)
+    top_laid = structure.lay_out(Subtree.of(tree, top_model, is_instance=tree.order >= n_tri))
+    prims = top_laid.record_order(tree.order)
+    tri_prims, inst_prims = prims[prims < n_tri], prims[prims >= n_tri] - n_tri
 
-    # Leaves in leaf order: triangle records and instance records each in that order.
-    is_tri = tree.order < n_tri
-    tri_rank = np.cumsum(is_tri) - 1
-    inst_rank = np.cumsum(~is_tri) - 1
-    inner = ~tree.is_leaf
-    idx = tree.preorder(inner)
-    q = tree.first
-    leaf_ref = np.where(is_tri[q], L.NodeRef.make_leaf(np.where(is_tri[q], tri_rank[q], 0)),
-                        L.NodeRef.make(L.NodeRef.INSTANCE, np.where(is_tri[q], 0, inst_rank[q])))
-    refs = np.where(inner, L.NodeRef.make_inner(np.maximum(idx, 0)), leaf_ref)
-    p = np.flatnonzero(inner)
-    nodes = np.zeros(p.size, L.BKD_NODE)
-    rows, ax = idx[p], tree.axis[p].astype(np.int64)
-    for c, kids in enumerate((tree.left[p], tree.right[p])):
-        nodes["bounds"][rows, 2 * c] = tree.lo[kids, ax]
-        nodes["bounds"][rows, 2 * c + 1] = tree.hi[kids, ax]
-        nodes["child"][rows, c] = refs[kids]
-    nodes["axis"][rows] = ax
-    top_records = np.zeros(n_tri, L.TRIANGLE)
-    order_tri = tree.order[is_tri]
-    for k, name in enumerate(("v0", "v1", "v2")):
-        top_records[name] = top_tris[order_tri, k]
-    top_records["prim"] = top_ids[order_tri]
-
-    # Bottom trees after the top tree, node and triangle refs shifted.
-    node_parts, tri_parts, roots = [nodes], [top_records], {}
-    node_base, tri_base, depth, leaves = len(nodes), n_tri, 0, int(tree.is_leaf.sum())
-    for m, b in bottoms.items():
-        bn = b.nodes.copy()
-        kind = L.NodeRef.kind(bn["child"])
-        shift = np.where(kind == L.NodeRef.INNER, node_base, tri_base).astype(np.uint32)
-        bn["child"] = bn["child"] + shift
-        r = int(b.header["root"])
-        roots[m] = r + (node_base if L.NodeRef.kind(r) == L.NodeRef.INNER else tri_base)
-        node_parts.append(bn)
-        tri_parts.append(b.triangles)
-        node_base += len(bn)
-        tri_base += len(b.triangles)
-        depth = max(depth, int(b.header["max_depth"]))
-        leaves += b.stats.leaves
+    # Bottom trees after the top tree; their node and triangle indices start where it ends.
+    node_parts, tri_parts = [top_laid.nodes], [triangle_records(top_tris[tri_prims], top_ids[tri_prims])]
+    roots, depth, leaves = {}, 0, top_laid.leaves
+    node_base, tri_base = len(top_laid.nodes), n_tri
+    for m, (btree, tris, ids) in bottoms.items():
+        laid = structure.lay_out(Subtree.of(btree, model, node_base=node_base, tri_base=tri_base))
+        order = laid.record_order(btree.order)
+        node_parts.append(laid.nodes)
+        tri_parts.append(triangle_records(tris[order], ids[order]))
+        roots[m] = laid.root
+        node_base += len(laid.nodes)
+        tri_base += len(tris)
+        depth = max(depth, laid.max_depth)
+        leaves += laid.leaves
     instances = np.zeros(len(placed), L.INSTANCE)
-    order_inst = tree.order[~is_tri] - n_tri
-    for k, j in enumerate(order_inst):
-        inst = placed[j]
-        instances["rows"][k] = np.linalg.inv(inst.transform)[:3, :4]
+    for k, j in enumerate(inst_prims):
+        inst = placed[j][1]
+        instances["rows"][k] = rows[j]
         instances["root"][k] = roots[inst.mesh]
         instances["prim_base"][k] = inst.first
-    all_nodes = np.concatenate(node_parts)
-    max_depth = tree.levels + depth
-    stats = BuildStats(nodes=len(all_nodes), leaves=leaves, max_depth=max_depth, bytes=0,
-                       sah_cost=tree.sah_cost(model), build_s=time.perf_counter() - t0)
     lo, hi = scene.bounds
-    return AccelImage.assemble(L.Layout.BKD, all_nodes, np.concatenate(tri_parts), root=refs[0],
-                               max_depth=max_depth, lo=lo, hi=hi, stats=stats,
-                               params={**params.as_dict(), "two_level": True}, instances=instances)
+    return assemble(structure.layout, top_laid, np.concatenate(tri_parts),
+                    {**structure.resolved(params), "two_level": True}, t0, lo=lo, hi=hi,
+                    nodes=np.concatenate(node_parts), instances=instances, leaves=leaves,
+                    max_depth=top_laid.max_depth + depth)
