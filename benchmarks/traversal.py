@@ -3,9 +3,10 @@
     python benchmarks/traversal.py [SCENE] [--spp 4] [--repeat 3] [--device D]
 
 SCENE defaults to `conference` from RTECL_SCENES, else the built-in default. Prints build seconds
-per structure (a fresh build, not the cache), then Mrays/s of primary rays (closest hit) and AO
-rays (any hit) per structure and for Embree, and the ratio rtecl / Embree. Medians of --repeat runs.
-Embree runs on one thread (embreex); rtecl uses every compute unit of the device.
+per structure (a fresh build, not the cache) and image size, then Mrays/s of primary rays
+(closest hit) and AO rays (any hit) per structure and for Embree on the very same rays, and the
+ratio rtecl / Embree. Medians of --repeat runs. Embree runs on one thread (embreex); rtecl uses
+every compute unit of the device.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import time
 
 import numpy as np
 
-from rtecl.accel import build
+from rtecl.accel import STRUCTURES, BuildParams, build
 from rtecl.camera import camera_for
 from rtecl.catalog import find_scene_file, load_scene
 from rtecl.device import runtime
@@ -48,6 +49,9 @@ def main():
     ap.add_argument("--spp", type=int, default=4, help="AO rays per pixel to time (default 4)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--device", default=None)
+    ap.add_argument("--accel", action="append", choices=list(STRUCTURES),
+                    help="structures to time (default: all)")
+    ap.add_argument("--vertex-layout", default="copies", choices=["copies", "indexed"])
     args = ap.parse_args()
     name = args.scene or ("conference" if find_scene_file("conference") else None)
     scene = load_scene(name)
@@ -58,15 +62,16 @@ def main():
           f"{cam.width}x{cam.height}, device {rt.name}")
 
     images = {}
+    params = BuildParams(vertex_layout=args.vertex_layout)
     with tempfile.TemporaryDirectory() as tmp:
-        for accel in ("bkd", "nbvh", "cbvh"):
-            img = build(scene, accel, cache_dir=tmp)
+        for accel in args.accel or STRUCTURES:
+            img = build(scene, accel, params, cache_dir=tmp)
             images[accel] = img
             s = img.stats
             print(f"build {accel:5}: {s.build_s:6.2f} s  {s.nodes:,} nodes, depth {s.max_depth}, "
                   f"{s.bytes / 2**20:.1f} MiB, SAH {s.sah_cost:.1f}")
 
-    ref = Tracer(images["bkd"], rt).trace(primary)
+    ref = Tracer(next(iter(images.values())), rt).trace(primary)
     ao, _ = ao_rays(scene, primary, ref.t, ref.prim, np.arange(len(primary)), AOParams(spp=args.spp))
     es = embree_scene(scene)
     sets = {"primary": (primary, False), "AO": (ao, True)}

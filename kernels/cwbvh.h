@@ -23,21 +23,25 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
     __global const CwbvhNode *n = IMAGE_NODE(CwbvhNode, image, *ref);
     uint valid = 0u;
     for (int c = 0; c < 8; ++c) valid |= (n->meta[c] != 0u) << c;
-    float cn[PACKET][8], cf[PACKET][8];
+    Lanes cn[PACKET], cf[PACKET];
     for (int i = 0; i < PACKET; ++i) {
         float8 tn = (float8)(near[i]), tf = (float8)(INFINITY);
+#pragma unroll
         for (int a = 0; a < 3; ++a) {
             /* The near plane is lo where the direction is positive (as in bvh4.h). */
             const int neg = p[i].invd[a] < 0.0f;
             const float8 org = (float8)(n->p[a]), step = (float8)(as_float((uint)n->e[a] << 23));
-            const float8 near_plane = org + convert_float8(vload8(0, neg ? n->qhi[a] : n->qlo[a])) * step;
-            const float8 far_plane = org + convert_float8(vload8(0, neg ? n->qlo[a] : n->qhi[a])) * step;
+            /* Rows of 8 bytes at 8 B aligned offsets (nodes are 80 B): plain vector loads. */
+            const uchar8 qn = *(__global const uchar8 *)(neg ? n->qhi[a] : n->qlo[a]);
+            const uchar8 qf = *(__global const uchar8 *)(neg ? n->qlo[a] : n->qhi[a]);
+            const float8 near_plane = org + convert_float8(qn) * step;
+            const float8 far_plane = org + convert_float8(qf) * step;
             const float8 o = (float8)(p[i].org[a]), id = (float8)(p[i].invd[a]);
             tn = MAX(tn, (near_plane - o) * id);
             tf = MIN(tf, (far_plane - o) * id);
         }
-        vstore8(tn, 0, cn[i]);
-        vstore8(MIN((float8)(far[i]), grow_far8(tf)), 0, cf[i]);
+        cn[i].v = tn;
+        cf[i].v = MIN((float8)(far[i]), grow_far8(tf));
     }
     int slot[8];
     const int k = wide_order(cn, cf, valid, slot);

@@ -39,7 +39,7 @@ typedef struct {
 typedef struct { uint frame; uchar q[4]; uint child[2]; } Bkd16Node;                 /* 16 B */
 
 /* 4-wide BVH: per axis the four children's lo and hi side by side; child[] are NodeRefs (an
- * empty slot: inner 0 with the box +inf..-inf). */
+ * empty slot: inner 0 with the box +inf..+inf). */
 typedef struct { float lo[3][4]; float hi[3][4]; uint child[4]; } Bvh4Node;         /* 112 B */
 
 /* Compressed 8-wide BVH (Ylitie et al. 2017): child c's box along a is

@@ -37,7 +37,8 @@ ALWAYS_INLINE RayPre ray_prepare(const Ray r)
         p.org[a] = r.org[a];
         /* A zero or denormal component would give 0 * inf = NaN at a slab plane; a huge
          * finite reciprocal keeps the test exact in sign without NaNs. */
-        p.invd[a] = ABSF(r.dir[a]) > 1e-30f ? 1.0f / r.dir[a] : copysign(1e30f, r.dir[a]);
+        p.invd[a] = ABSF(r.dir[a]) > 1e-30f ? 1.0f / r.dir[a]
+                  : as_float(as_uint(1e30f) | (as_uint(r.dir[a]) & 0x80000000u));  /* copysign, inline */
     }
     float ax = ABSF(r.dir[0]), ay = ABSF(r.dir[1]), az = ABSF(r.dir[2]);
     p.kz = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
@@ -58,16 +59,12 @@ ALWAYS_INLINE float grow_far(float t)
     return t * (t > 0.0f ? SLAB_FAR_GROW : 1.0f / SLAB_FAR_GROW);
 }
 
-/* grow_far of four and of eight far ends at once (the wide nodes' children). */
-ALWAYS_INLINE float4 grow_far4(float4 t)
-{
-    return t * select((float4)(1.0f / SLAB_FAR_GROW), (float4)(SLAB_FAR_GROW), t > 0.0f);
-}
+/* grow_far of four and of eight far ends at once (the wide nodes' children), for intervals that
+ * start at or after 0 (a ray's tmin is never negative): a negative far end then empties the
+ * interval whatever it is multiplied by, so one factor serves every sign. */
+ALWAYS_INLINE float4 grow_far4(float4 t) { return t * SLAB_FAR_GROW; }
 
-ALWAYS_INLINE float8 grow_far8(float8 t)
-{
-    return t * select((float8)(1.0f / SLAB_FAR_GROW), (float8)(SLAB_FAR_GROW), t > 0.0f);
-}
+ALWAYS_INLINE float8 grow_far8(float8 t) { return t * SLAB_FAR_GROW; }
 
 /* Clip [*near, *far] by the slab [lo, hi] along axis a. */
 ALWAYS_INLINE void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, float *far)

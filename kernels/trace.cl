@@ -1,16 +1,29 @@
 /* Functional traversal: one work-item per packet of PACKET consecutive rays (default 1), closest
- * hit or any hit, on the structure chosen at build time with -DACCEL (accel.h) and the vertex
- * layout with -DVERTEX_LAYOUT (vertices.h). A packet shares one walk of the tree, as a thread of
- * the engine does; each ray keeps its own interval and hit, so results do not depend on the
- * packet size. */
+ * hit or (-DANY_HIT=1) any hit, on the structure chosen at build time with -DACCEL (accel.h)
+ * and the vertex layout with -DVERTEX_LAYOUT (vertices.h). A packet shares one walk of the
+ * tree, as a thread of the engine does; each ray keeps its own interval and hit, so results do
+ * not depend on the packet size. */
+#ifndef ANY_HIT
+#define ANY_HIT 0
+#endif
+#if ANY_HIT
+/* An occlusion ray stops at any hit: wide nodes need not sort their children (wide.h). On
+ * Conference AO rays slot order even visits fewer nodes, and the kernel runs 18% fewer
+ * instructions (callgrind). */
+#define WIDE_ORDERED 0
+#endif
 #include "trav.h"
 #include "accel.h"
 #include "vertices.h"
+/* 0: the image has no instances (a flat image), so the two-level paths are left out. */
+#ifndef INSTANCES
+#define INSTANCES 1
+#endif
 
 /* status[packet]: 0 done, 1 the traversal stack overflowed (the packet's results are not valid). */
 __kernel void trace(__global const uchar *image, __global const Ray *rays,
                     __global Hit *hits, __global TraversalCounts *counts,
-                    __global uint *status, const uint n, const int any_hit)
+                    __global uint *status, const uint n)
 {
     const uint base = get_global_id(0) * PACKET;
     if (base >= n) return;
@@ -18,12 +31,16 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
     Hit best[PACKET];
     TraversalCounts c[PACKET];
     float best_t[PACKET], near[PACKET], far[PACKET], tmin[PACKET], tmax[PACKET];
+#if INSTANCES
     Ray world[PACKET];
+#endif
     uint prim_base = 0u;  /* inside a bottom tree: the instance's first file index */
     for (int i = 0; i < PACKET; ++i) {
         const int real = base + i < n;
         const Ray r = rays[real ? base + i : base];
+#if INSTANCES
         world[i] = r;
+#endif
         p[i] = ray_prepare(r);
         best[i] = (Hit){INFINITY, -1, 0.0f, 0.0f};
         c[i] = (TraversalCounts){0u, 0u};
@@ -46,8 +63,13 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
             for (int i = 0; i < PACKET; ++i) c[i].nodes += near[i] <= far[i];
             const int n_children = accel_step(image, p, &ref, near, far, pushed);
             if (sp + MAX(n_children - 1, 0) > STACK_SIZE) { st = 1u; break; }
-            for (int k = 0; k < n_children - 1; ++k) stack[sp++] = pushed[k];
+            /* Field by field: a whole-struct copy reads 8 B words that were just written as
+             * 4 B floats, a store-forwarding stall (perf: the hottest loads of the loop). */
+            for (int k = 0; k < n_children - 1; ++k, ++sp)
+                load_entry(pushed[k].ref, pushed[k].near, pushed[k].far,
+                           &stack[sp].ref, stack[sp].near, stack[sp].far);
             go = n_children > 0;
+#if INSTANCES
         } else if (REF_KIND(ref) == REF_INSTANCE) {
             /* Two-level: go on in the bottom tree with the rays in object space. */
             __global const Instance *inst = image_instance(image, REF_INDEX(ref));
@@ -60,33 +82,34 @@ __kernel void trace(__global const uchar *image, __global const Ray *rays,
         } else if (REF_KIND(ref) == REF_EXIT) {
             for (int i = 0; i < PACKET; ++i) p[i] = ray_prepare(world[i]);
             prim_base = 0u;
+#endif
         } else {
             uint first, count;
             accel_leaf(ref, &first, &count);
-            for (uint k = 0; k < count; ++k) {
-                float vert[3][3];
+            int done = 0;  /* any hit: every real ray of the packet has hit */
+            for (uint k = 0; k < count && !done; ++k) {
+                __global const float *vert[3];
                 const int prim = (int)prim_base + tri_load(image, first + k, vert);
                 for (int i = 0; i < PACKET; ++i) {
                     if (!(near[i] <= far[i])) continue;
                     float t, u, v;
                     c[i].tris++;
-                    if (triangle_test(&p[i], vert, tmin[i], MIN(tmax[i], best_t[i]), &t, &u, &v) &&
+                    if (triangle_test(&p[i], vert[0], vert[1], vert[2], tmin[i], MIN(tmax[i], best_t[i]),
+                                      &t, &u, &v) &&
                         hit_better(t, prim, best_t[i], best[i].prim)) {
                         best[i] = (Hit){t, prim, u, v};
-                        best_t[i] = t;
-                        far[i] = far_to_hit(far[i], t);
+                        /* An occlusion ray is done at its first hit: its interval empties, so
+                         * it leaves the packet for good and tests no further triangle. */
+                        best_t[i] = ANY_HIT ? -INFINITY : t;
+                        far[i] = far_to_hit(far[i], best_t[i]);
                     }
                 }
-            }
-            if (any_hit) {
-                /* An occlusion ray is done at its first hit: it leaves the packet for good. */
-                int all_done = 1;
-                for (int i = 0; i < PACKET; ++i) {
-                    if (best[i].prim >= 0) best_t[i] = far[i] = -INFINITY;
-                    all_done &= best[i].prim >= 0 || base + i >= n;
+                if (ANY_HIT) {
+                    done = 1;
+                    for (int i = 0; i < PACKET; ++i) done &= best[i].prim >= 0 || base + i >= n;
                 }
-                if (all_done) break;
             }
+            if (done) break;
         }
         if (!go) live = stack_pop(stack, &sp, best_t, &ref, near, far);
     }

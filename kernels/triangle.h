@@ -8,21 +8,18 @@
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 #endif
 
-/* 1 if the ray hits the triangle of vertices vert[0..2] within [tmin, tmax]; then *t, *u
- * (weight of vert[1]), *v (weight of vert[2]). */
-ALWAYS_INLINE int triangle_test(const RayPre *p, const float vert[3][3],
-                         float tmin, float tmax, float *t, float *u, float *v)
+/* 1 if the ray hits the triangle of vertices v[0..2] within [tmin, tmax]; then *t, *u (weight
+ * of v[1]), *v (weight of v[2]). The vertices are read in place, component kx, ky, kz of each:
+ * the same operations as on copied vectors, without storing them to index them. */
+ALWAYS_INLINE int triangle_test(const RayPre *p, __global const float *v0, __global const float *v1,
+                         __global const float *v2, float tmin, float tmax, float *t, float *u, float *v)
 {
-    float A[3], B[3], C[3];
-    for (int a = 0; a < 3; ++a) {
-        A[a] = vert[0][a] - p->org[a];
-        B[a] = vert[1][a] - p->org[a];
-        C[a] = vert[2][a] - p->org[a];
-    }
     const int kx = p->kx, ky = p->ky, kz = p->kz;
-    float ax = A[kx] - p->sx * A[kz], ay = A[ky] - p->sy * A[kz];
-    float bx = B[kx] - p->sx * B[kz], by = B[ky] - p->sy * B[kz];
-    float cx = C[kx] - p->sx * C[kz], cy = C[ky] - p->sy * C[kz];
+    const float ox = p->org[kx], oy = p->org[ky], oz = p->org[kz];
+    const float Az = v0[kz] - oz, Bz = v1[kz] - oz, Cz = v2[kz] - oz;
+    float ax = (v0[kx] - ox) - p->sx * Az, ay = (v0[ky] - oy) - p->sy * Az;
+    float bx = (v1[kx] - ox) - p->sx * Bz, by = (v1[ky] - oy) - p->sy * Bz;
+    float cx = (v2[kx] - ox) - p->sx * Cz, cy = (v2[ky] - oy) - p->sy * Cz;
     float U = cx * by - cy * bx;
     float V = ax * cy - ay * cx;
     float W = bx * ay - by * ax;
@@ -37,7 +34,7 @@ ALWAYS_INLINE int triangle_test(const RayPre *p, const float vert[3][3],
     if ((U < 0.0f || V < 0.0f || W < 0.0f) && (U > 0.0f || V > 0.0f || W > 0.0f)) return 0;
     float det = U + V + W;
     if (det == 0.0f) return 0;
-    float T = U * (p->sz * A[kz]) + V * (p->sz * B[kz]) + W * (p->sz * C[kz]);
+    float T = U * (p->sz * Az) + V * (p->sz * Bz) + W * (p->sz * Cz);
     float rcp = 1.0f / det;
     float th = T * rcp;
     if (!(th >= tmin && th <= tmax)) return 0;
@@ -47,23 +44,11 @@ ALWAYS_INLINE int triangle_test(const RayPre *p, const float vert[3][3],
     return 1;
 }
 
-/* The vertices of a TRIANGLE record (vertex layout COPIES). */
-ALWAYS_INLINE void triangle_vertices(__global const Triangle *tri, float vert[3][3])
-{
-    for (int a = 0; a < 3; ++a) {
-        vert[0][a] = tri->v0[a];
-        vert[1][a] = tri->v1[a];
-        vert[2][a] = tri->v2[a];
-    }
-}
-
-/* triangle_test of a TRIANGLE record, as the engine fetches it. */
+/* triangle_test of a TRIANGLE record (vertex layout COPIES), as the engine fetches it. */
 ALWAYS_INLINE int triangle_intersect(const RayPre *p, __global const Triangle *tri,
                               float tmin, float tmax, float *t, float *u, float *v)
 {
-    float vert[3][3];
-    triangle_vertices(tri, vert);
-    return triangle_test(p, vert, tmin, tmax, t, u, v);
+    return triangle_test(p, tri->v0, tri->v1, tri->v2, tmin, tmax, t, u, v);
 }
 
 /* Closest-hit order: nearer first, equal distances broken by the smaller file index, so that the

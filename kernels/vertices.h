@@ -46,20 +46,21 @@ ALWAYS_INLINE void geom_vertex_addrs(__global const uchar *image, uint index, ui
 #endif
 }
 
-/* Triangle record `index`: its vertices into vert, its file index (before an instance's base). */
-ALWAYS_INLINE int tri_load(__global const uchar *image, uint index, float vert[3][3])
+/* Triangle record `index`: where its three vertices are (for triangle_test), and its file
+ * index (before an instance's base). */
+ALWAYS_INLINE int tri_load(__global const uchar *image, uint index, __global const float *vert[3])
 {
 #if VERTEX_LAYOUT == VERTEX_INDEXED
     __global const TriIndex *t = tri_index(image, index);
     __global const Vertex *v = image_vertices(image);
-    for (int k = 0; k < 3; ++k)
-        for (int a = 0; a < 3; ++a) vert[k][a] = v[t->v[k]].p[a];
-    return t->prim;
+    for (int k = 0; k < 3; ++k) vert[k] = v[t->v[k]].p;
 #else
     __global const Triangle *t = image_triangles(image) + index;
-    triangle_vertices(t, vert);
-    return t->prim;
+    vert[0] = t->v0;
+    vert[1] = t->v1;
+    vert[2] = t->v2;
 #endif
+    return t->prim;
 }
 
 #endif

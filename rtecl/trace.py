@@ -86,9 +86,14 @@ class Tracer:
         deepest = (L.MAX_CHILDREN[image.layout] - 1) * depth + 1
         self.stack_size = stack_size or max(32, -(-deepest // 8) * 8)
         self.buffer = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
-        defines = (("ACCEL", str(int(image.layout))), ("VERTEX_LAYOUT", str(int(image.vertex_layout))),
-                   ("STACK_SIZE", str(self.stack_size)), ("PACKET", str(packet)))
-        self.kernel = rt.kernel("trace.cl", "trace", defines)
+        self.defines = (("ACCEL", str(int(image.layout))), ("VERTEX_LAYOUT", str(int(image.vertex_layout))),
+                        ("INSTANCES", str(int(len(image.instances) > 0))),
+                        ("STACK_SIZE", str(self.stack_size)), ("PACKET", str(packet)))
+
+    def kernel(self, any_hit: bool):
+        """The closest-hit or the any-hit build of trace.cl (built on first use; the runtime
+        keeps each kernel object, so a second call returns the same one)."""
+        return self.rt.kernel("trace.cl", "trace", self.defines + (("ANY_HIT", str(int(any_hit))),))
 
     def trace(self, rays: np.ndarray, any_hit: bool = False) -> TraceResult:
         """Trace validated rays; raise StackOverflowError naming the first ray that overflowed."""
@@ -99,6 +104,7 @@ class Tracer:
         pk = self.packet
         status = np.empty(-(-n // pk), np.uint32)
         ctx, q = self.rt.context, self.rt.queue
+        kernel = self.kernel(any_hit)
         seconds = 0.0
         step = min(CHUNK, max(n, 1))
         mf = cl.mem_flags
@@ -109,10 +115,9 @@ class Tracer:
         for s in range(0, n, step):
             m = min(step, n - s)
             cl.enqueue_copy(q, d_rays, rays[s : s + m])
-            self.kernel.set_args(self.buffer, d_rays, d_hits, d_counts, d_status,
-                                 np.uint32(m), np.int32(any_hit))
+            kernel.set_args(self.buffer, d_rays, d_hits, d_counts, d_status, np.uint32(m))
             packets = -(-m // pk)
-            ev = cl.enqueue_nd_range_kernel(q, self.kernel, (packets,), None)
+            ev = cl.enqueue_nd_range_kernel(q, kernel, (packets,), None)
             cl.enqueue_copy(q, hits[s : s + m], d_hits)
             cl.enqueue_copy(q, counts[s : s + m], d_counts)
             cl.enqueue_copy(q, status[s // pk : s // pk + packets], d_status, wait_for=[ev])

@@ -89,7 +89,7 @@ def _slots(img, i):
             ref, lo, hi = int(n["child"][c]), n["lo"][:, c], n["hi"][:, c]
             kind = int(L.NodeRef.kind(ref))
             if kind == L.NodeRef.INNER and ref == 0:
-                assert np.all(lo == np.inf) and np.all(hi == -np.inf)  # an empty slot
+                assert np.all(lo == np.inf) and np.all(hi == np.inf)  # an empty slot
             elif kind == L.NodeRef.INNER:
                 out.append(("inner", lo, hi, int(L.NodeRef.index(ref))))
             elif kind == L.NodeRef.INSTANCE:

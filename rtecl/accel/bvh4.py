@@ -13,12 +13,15 @@ from rtecl.accel.subtree import Laid, Subtree
 
 def lay_out_bvh4(sub: Subtree) -> Laid:
     """Nodes in block preorder (root 0). Child refs: an inner node, a leaf range of TRIANGLE
-    records (leaf order), or an INSTANCE; an empty slot is inner node 0 with an empty box."""
+    records (leaf order), or an INSTANCE; an empty slot is inner node 0 with the box +inf..+inf."""
     wt = wide.block_ordered(wide.collapse(sub.tree, 4))
     lv = sub.leaves
     nodes = np.zeros(len(wt.kind), L.BVH4_NODE)
-    nodes["lo"] = wt.lo.transpose(0, 2, 1)
-    nodes["hi"] = wt.hi.transpose(0, 2, 1)
+    # An empty slot's box is +inf..+inf: the kernel's min/max slab test gives every ray an
+    # empty interval in it (a box +inf..-inf would span everything there).
+    empty = (wt.kind == wide.EMPTY)[..., None]
+    nodes["lo"] = np.where(empty, np.inf, wt.lo).transpose(0, 2, 1)
+    nodes["hi"] = np.where(empty, np.inf, wt.hi).transpose(0, 2, 1)
     leaf = np.maximum(wt.leaf, 0)
     is_leaf = wt.kind == wide.LEAF
     inst = is_leaf & lv.instance[leaf]

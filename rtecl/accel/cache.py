@@ -16,7 +16,7 @@ from rtecl.accel.image import AccelImage
 
 #: Bump whenever the bytes a builder emits change for the same input (record layouts, node order,
 #: builder algorithm), so that stale cached images are never reused.
-LAYOUT_VERSION = 3
+LAYOUT_VERSION = 4
 
 
 def cache_folder(cache_dir=None) -> Path:
