@@ -27,11 +27,9 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
         cn[i].v = tn;
         cf[i].v = MIN((float4)(far[i]), grow_far4(tf));
     }
-    int slot[4];
-    const int k = wide_order(cn, cf, 0xFu, slot);
-    uint refs[4];
-    for (int j = 0; j < k; ++j) refs[j] = n->child[slot[j]];
-    return wide_emit(k, slot, refs, cn, cf, ref, near, far, pushed);
+    union { uint4 v; uint s[4]; } refs;
+    refs.v = *(__global const uint4 *)n->child;
+    return wide_children(cn, cf, 0xFu, refs.s, ref, near, far, pushed);
 }
 
 #endif

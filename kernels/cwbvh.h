@@ -1,7 +1,8 @@
 /* Compressed 8-wide BVH traversal step (rtecl.layouts.CWBVH_NODE; Ylitie, Karras and Laine
  * 2017): the children's 8-bit boxes decoded against the node's origin and power-of-two steps
  * (exactly as the builder checked them, so they contain the exact boxes), one float8 slab test
- * per ray, then the children entered, nearest first (wide.h). */
+ * per ray (slab_clip's arithmetic, lane by lane), then the children entered, nearest first
+ * (wide.h). Empty slots (meta 0) are masked out. */
 #ifndef RTECL_CWBVH_H
 #define RTECL_CWBVH_H
 #define ACCEL_MAX_CHILDREN 8
@@ -28,26 +29,24 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
         float8 tn = (float8)(near[i]), tf = (float8)(INFINITY);
 #pragma unroll
         for (int a = 0; a < 3; ++a) {
-            /* The near plane is lo where the direction is positive (as in bvh4.h). */
-            const int neg = p[i].invd[a] < 0.0f;
+            /* Rows of 8 bytes at 8 B aligned offsets (80 B nodes): plain vector loads. */
             const float8 org = (float8)(n->p[a]), step = (float8)(as_float((uint)n->e[a] << 23));
-            /* Rows of 8 bytes at 8 B aligned offsets (nodes are 80 B): plain vector loads. */
-            const uchar8 qn = *(__global const uchar8 *)(neg ? n->qhi[a] : n->qlo[a]);
-            const uchar8 qf = *(__global const uchar8 *)(neg ? n->qlo[a] : n->qhi[a]);
-            const float8 near_plane = org + convert_float8(qn) * step;
-            const float8 far_plane = org + convert_float8(qf) * step;
+            const float8 lo = org + convert_float8(*(__global const uchar8 *)n->qlo[a]) * step;
+            const float8 hi = org + convert_float8(*(__global const uchar8 *)n->qhi[a]) * step;
             const float8 o = (float8)(p[i].org[a]), id = (float8)(p[i].invd[a]);
-            tn = MAX(tn, (near_plane - o) * id);
-            tf = MIN(tf, (far_plane - o) * id);
+            const float8 t0 = (lo - o) * id, t1 = (hi - o) * id;
+            tn = MAX(tn, MIN(t0, t1));
+            tf = MIN(tf, MAX(t0, t1));
         }
         cn[i].v = tn;
         cf[i].v = MIN((float8)(far[i]), grow_far8(tf));
     }
-    int slot[8];
-    const int k = wide_order(cn, cf, valid, slot);
-    uint refs[8];
-    for (int j = 0; j < k; ++j) refs[j] = cwbvh_child_ref(n, slot[j]);
-    return wide_emit(k, slot, refs, cn, cf, ref, near, far, pushed);
+    /* Refs of the entered children only (the others are never read). */
+    uint refs[8], entered = 0u;
+    for (int i = 0; i < PACKET; ++i) entered |= lane_bits(cn[i].v <= cf[i].v);
+    for (entered &= valid; entered; entered &= entered - 1u)
+        refs[__builtin_ctz(entered)] = cwbvh_child_ref(n, __builtin_ctz(entered));
+    return wide_children(cn, cf, valid, refs, ref, near, far, pushed);
 }
 
 #endif

@@ -1,7 +1,7 @@
 /* What the wide nodes' steps share (bvh4.h, cwbvh.h): each slab-tests all its children's boxes
  * at once, one vector of ACCEL_MAX_CHILDREN lanes per ray, into cn[i] .. cf[i] (lane c: the
- * interval of ray i in child c; empty: cn > cf); then wide_order sorts the children some ray
- * enters and wide_emit hands them over as trav.h's step interface wants them. */
+ * interval of ray i in child c; empty: cn > cf); then wide_children sorts the children some
+ * ray enters and hands them over as trav.h's step interface wants them. */
 #ifndef RTECL_WIDE_H
 #define RTECL_WIDE_H
 #include "trav.h"
@@ -49,54 +49,57 @@ ALWAYS_INLINE uint lane_bits(lanes_mask_t m)
 #endif
 }
 
-/* The children in `valid` (a bit per slot) that some ray enters, farthest first: slot[0 .. n-1]
- * with n returned. A child's distance is the nearest entry among the rays that enter it; ties
- * keep slot order. Without WIDE_ORDERED: in slot order. */
-ALWAYS_INLINE int wide_order(const Lanes cn[PACKET], const Lanes cf[PACKET], uint valid,
-                      int slot[ACCEL_MAX_CHILDREN])
+/* Child c as the step's output: its ref and every ray's interval in it. */
+ALWAYS_INLINE void wide_take(int c, const uint refs[ACCEL_MAX_CHILDREN], const Lanes cn[PACKET],
+                      const Lanes cf[PACKET], uint *ref, float near[PACKET], float far[PACKET])
+{
+    *ref = refs[c];
+    for (int i = 0; i < PACKET; ++i) {
+        near[i] = cn[i].s[c];
+        far[i] = cf[i].s[c];
+    }
+}
+
+/* The step's outputs from the children's intervals and refs (by slot): the children in `valid`
+ * (a bit per slot) that some ray enters; the nearest becomes *ref, near, far, the others go to
+ * pushed[0 .. n-2] farthest first, so the nearest but one is popped next; returns n. A child's
+ * distance is the nearest entry among the rays that enter it; ties keep slot order. Without
+ * WIDE_ORDERED the children go in slot order, the last one entered. */
+ALWAYS_INLINE int wide_children(const Lanes cn[PACKET], const Lanes cf[PACKET], uint valid,
+                         const uint refs[ACCEL_MAX_CHILDREN], uint *ref, float near[PACKET],
+                         float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     uint entered = 0u;
     for (int i = 0; i < PACKET; ++i) entered |= lane_bits(cn[i].v <= cf[i].v);
     entered &= valid;
-    float key[ACCEL_MAX_CHILDREN];
-    int n = 0;
-    for (; entered; entered &= entered - 1u) {
-        const int c = __builtin_ctz(entered);  /* the lowest set bit (PoCL calls clz out of line) */
-        int j = n++;
+    const int n = popcount(entered);
 #if WIDE_ORDERED
-        float k = INFINITY;
-        for (int i = 0; i < PACKET; ++i) k = cn[i].s[c] <= cf[i].s[c] ? MIN(k, cn[i].s[c]) : k;
-        for (; j > 0 && key[j - 1] < k; --j) {
-            key[j] = key[j - 1];
-            slot[j] = slot[j - 1];
+    if (n > 1) {
+        int slot[ACCEL_MAX_CHILDREN];
+        float key[ACCEL_MAX_CHILDREN];
+        int m = 0;
+        for (; entered; entered &= entered - 1u) {
+            const int c = __builtin_ctz(entered);  /* the lowest set bit (PoCL calls clz out of line) */
+            float k = INFINITY;
+            for (int i = 0; i < PACKET; ++i) k = cn[i].s[c] <= cf[i].s[c] ? MIN(k, cn[i].s[c]) : k;
+            int j = m++;
+            for (; j > 0 && key[j - 1] < k; --j) {
+                key[j] = key[j - 1];
+                slot[j] = slot[j - 1];
+            }
+            key[j] = k;
+            slot[j] = c;
         }
-        key[j] = k;
+        for (int j = 0; j < n - 1; ++j)
+            wide_take(slot[j], refs, cn, cf, &pushed[j].ref, pushed[j].near, pushed[j].far);
+        wide_take(slot[n - 1], refs, cn, cf, ref, near, far);
+        return n;
+    }
+#else
+    for (int j = 0; entered & (entered - 1u); entered &= entered - 1u, ++j)
+        wide_take(__builtin_ctz(entered), refs, cn, cf, &pushed[j].ref, pushed[j].near, pushed[j].far);
 #endif
-        slot[j] = c;
-    }
-    return n;
-}
-
-/* The step's outputs from n ordered slots and their refs: the nearest becomes *ref, near, far;
- * the others go to pushed[0 .. n-2], farthest first, so the nearest but one is popped next. */
-ALWAYS_INLINE int wide_emit(int n, const int slot[ACCEL_MAX_CHILDREN], const uint refs[ACCEL_MAX_CHILDREN],
-                     const Lanes cn[PACKET], const Lanes cf[PACKET],
-                     uint *ref, float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
-{
-    for (int k = 0; k < n - 1; ++k) {
-        pushed[k].ref = refs[k];
-        for (int i = 0; i < PACKET; ++i) {
-            pushed[k].near[i] = cn[i].s[slot[k]];
-            pushed[k].far[i] = cf[i].s[slot[k]];
-        }
-    }
-    if (n > 0) {
-        *ref = refs[n - 1];
-        for (int i = 0; i < PACKET; ++i) {
-            near[i] = cn[i].s[slot[n - 1]];
-            far[i] = cf[i].s[slot[n - 1]];
-        }
-    }
+    if (entered) wide_take(__builtin_ctz(entered), refs, cn, cf, ref, near, far);
     return n;
 }
 
