@@ -1,17 +1,22 @@
 """Traversal speed: rtecl's functional kernels against Embree (embreex) on the very same rays.
 
-    python benchmarks/traversal.py [SCENE] [--spp 4] [--repeat 3] [--device D]
+    python benchmarks/traversal.py [SCENE] [--spp 4] [--repeat 5] [--device D] [--accel A ...]
+                                   [--vertex-layout copies|indexed]
 
-SCENE defaults to `conference` from RTECL_SCENES, else the built-in default. Prints build seconds
-per structure (a fresh build, not the cache) and image size, then Mrays/s of primary rays
-(closest hit) and AO rays (any hit) per structure and for Embree on the very same rays, and the
-ratio rtecl / Embree. Medians of --repeat runs. Embree runs on one thread (embreex); rtecl uses
-every compute unit of the device.
+SCENE defaults to `conference` from RTECL_SCENES, else the built-in default. Prints per
+structure the cold build seconds (a fresh build, not the cache) and the image size, then Mrays/s
+of primary rays (closest hit) and AO rays (any hit) per structure and for Embree, and the ratio
+rtecl / Embree. Every repeat runs Embree and then every structure on the same rays, so that a
+slow spell of the machine hits them alike; the figures are medians over --repeat. Embree runs on
+one thread (embreex); rtecl on every compute unit of the device. ``cpu/wall`` is the process CPU
+time over the kernel's wall time (about the compute units rtecl got: on a shared virtual machine
+a core may be lost to steal, which halves the wall-clock figure but not the CPU-time one).
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import tempfile
 import time
@@ -36,18 +41,31 @@ def embree_scene(scene):
 
 
 def embree_time(es, rays, any_hit):
+    """Wall seconds of one Embree run (one thread)."""
     o, d = np.ascontiguousarray(rays[:, 0:3]), np.ascontiguousarray(rays[:, 4:7])
     dist = np.ascontiguousarray(rays[:, 7])
     t0 = time.perf_counter()
-    out = es.run(o, d, dists=dist, query="OCCLUDED" if any_hit else "INTERSECT")
-    return time.perf_counter() - t0, np.asarray(out)
+    es.run(o, d, dists=dist, query="OCCLUDED" if any_hit else "INTERSECT")
+    return time.perf_counter() - t0
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def rtecl_time(tracer, rays, any_hit):
+    """(kernel seconds, process CPU seconds) of one trace."""
+    c0 = _cpu_s()
+    kernel_s = tracer.trace(rays, any_hit=any_hit).kernel_s
+    return kernel_s, _cpu_s() - c0
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scene", nargs="?", default=None)
     ap.add_argument("--spp", type=int, default=4, help="AO rays per pixel to time (default 4)")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--device", default=None)
     ap.add_argument("--accel", action="append", choices=list(STRUCTURES),
                     help="structures to time (default: all)")
@@ -71,25 +89,33 @@ def main():
             print(f"build {accel:5}: {s.build_s:6.2f} s  {s.nodes:,} nodes, depth {s.max_depth}, "
                   f"{s.bytes / 2**20:.1f} MiB, SAH {s.sah_cost:.1f}")
 
-    ref = Tracer(next(iter(images.values())), rt).trace(primary)
+    tracers = {a: Tracer(img, rt) for a, img in images.items()}
+    ref = next(iter(tracers.values())).trace(primary)
     ao, _ = ao_rays(scene, primary, ref.t, ref.prim, np.arange(len(primary)), AOParams(spp=args.spp))
     es = embree_scene(scene)
-    sets = {"primary": (primary, False), "AO": (ao, True)}
     rows = []
-    for label, (rays, any_hit) in sets.items():
-        et = statistics.median(embree_time(es, rays, any_hit)[0] for _ in range(args.repeat))
-        e_mrays = len(rays) / et / 1e6
-        for accel, img in images.items():
-            tracer = Tracer(img, rt)
-            tracer.trace(rays[:4096], any_hit=any_hit)
-            kt = statistics.median(tracer.trace(rays, any_hit=any_hit).kernel_s for _ in range(args.repeat))
-            rows.append((label, accel, len(rays), len(rays) / kt / 1e6, e_mrays))
-    print(f"\n{'rays':8} {'accel':6} {'count':>10} {'rtecl Mrays/s':>14} {'embree Mrays/s':>15} {'ratio':>7}")
-    for label, accel, n, m, e in rows:
-        print(f"{label:8} {accel:6} {n:>10,} {m:>14.2f} {e:>15.2f} {m / e:>7.2f}x")
+    for label, rays, any_hit in (("primary", primary, False), ("AO", ao, True)):
+        for tracer in tracers.values():
+            tracer.trace(rays[:4096], any_hit=any_hit)  # compile and first touch
+        embree, wall, cpu = [], {a: [] for a in tracers}, {a: [] for a in tracers}
+        for _ in range(args.repeat):  # interleaved: a slow spell hits every contender
+            embree.append(embree_time(es, rays, any_hit))
+            for a, tracer in tracers.items():
+                w, c = rtecl_time(tracer, rays, any_hit)
+                wall[a].append(w)
+                cpu[a].append(c)
+        e = len(rays) / statistics.median(embree) / 1e6
+        for a in tracers:
+            m = len(rays) / statistics.median(wall[a]) / 1e6
+            rows.append((label, a, len(rays), m, e, statistics.median(cpu[a]) / statistics.median(wall[a])))
+    print(f"\n{'rays':8} {'accel':6} {'count':>10} {'rtecl Mrays/s':>14} {'embree Mrays/s':>15} {'ratio':>7} "
+          f"{'cpu/wall':>9}")
+    for label, accel, n, m, e, cores in rows:
+        print(f"{label:8} {accel:6} {n:>10,} {m:>14.2f} {e:>15.2f} {m / e:>7.2f}x {cores:>9.2f}")
     best = max((r for r in rows if r[0] == "AO"), key=lambda r: r[3])
     print(f"\nbest AO structure: {best[1]}, {best[3]:.2f} Mrays/s = {best[3] / best[4]:.2f}x embree "
-          f"(target >= 1.0x; embree on one thread, rtecl on {rt.device.max_compute_units} compute units)")
+          f"(gate >= 1.0x, goal 1.5x; embree on one thread, rtecl on {rt.device.max_compute_units} compute "
+          f"units, {best[5]:.2f} of them busy on the median)")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 /* 4-wide BVH traversal step (rtecl.layouts.BVH4_NODE): one float4 slab test per ray over the
  * four children's boxes (slab_clip's arithmetic, lane by lane), then the children entered,
- * nearest first (wide.h). An empty slot's box is +inf..+inf: every ray's interval in it is
- * empty (+inf or -inf at both planes), so it is never entered. */
+ * nearest first (wide.h). */
 #ifndef RTECL_BVH4_H
 #define RTECL_BVH4_H
 #define ACCEL_MAX_CHILDREN 4
@@ -29,7 +28,9 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
     }
     union { uint4 v; uint s[4]; } refs;
     refs.v = *(__global const uint4 *)n->child;
-    return wide_children(cn, cf, 0xFu, refs.s, ref, near, far, pushed);
+    /* An empty slot (ref 0: the root is no child) is masked out: its box +inf..+inf would give
+     * a ray of infinite length the interval [+inf, +inf]. */
+    return wide_children(cn, cf, lane_bits(refs.v != 0u), refs.s, ref, near, far, pushed);
 }
 
 #endif

@@ -42,8 +42,8 @@ ALWAYS_INLINE RayPre ray_prepare(const Ray r)
     }
     float ax = ABSF(r.dir[0]), ay = ABSF(r.dir[1]), az = ABSF(r.dir[2]);
     p.kz = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
-    p.kx = (p.kz + 1) % 3;
-    p.ky = (p.kx + 1) % 3;
+    p.kx = p.kz == 2 ? 0 : p.kz + 1;  /* (kz + 1) % 3, without a division by 3 */
+    p.ky = p.kx == 2 ? 0 : p.kx + 1;
     if (r.dir[p.kz] < 0.0f) { int t = p.kx; p.kx = p.ky; p.ky = t; }
     p.sx = r.dir[p.kx] / r.dir[p.kz];
     p.sy = r.dir[p.ky] / r.dir[p.kz];

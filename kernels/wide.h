@@ -12,11 +12,12 @@
 #define WIDE_ORDERED 1
 #endif
 
-/* Rays start clipped to the scene box: a wide node stores its children's boxes, not its own. */
+/* Rays start with their own [tmin, tmax]: the root's children's boxes hold every triangle, so
+ * clipping to the scene box first would only cost a box test per ray (a ray that misses the
+ * scene leaves at the root's slab test). */
 ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
-    clip_to_scene(image, p, near, far);
     return MAKE_REF(REF_INNER, image_header(image)->root);
 }
 

@@ -122,7 +122,7 @@ BKD16_NODE = _dtype([("frame", U4), ("q", U1, 4), ("child", U4, 2)], 16)
 #: 4-wide BVH node (112 B): per axis a, the four children's boxes [lo[a][c], hi[a][c]] side by
 #: side (one 16 B vector per axis and side); ``child`` are NodeRefs: an inner node, a leaf range
 #: (MAKE_LEAF_RANGE), an instance, or, for an empty slot, inner node 0 (the root is no child) with
-#: the box lo = hi = +inf, which no ray enters.
+#: the box lo = hi = +inf.
 BVH4_NODE = _dtype([("lo", F4, (3, 4)), ("hi", F4, (3, 4)), ("child", U4, 4)], 112)
 
 #: Compressed 8-wide BVH node (80 B, Ylitie, Karras and Laine 2017). Child c's box along axis a

@@ -17,8 +17,7 @@ def lay_out_bvh4(sub: Subtree) -> Laid:
     wt = wide.block_ordered(wide.collapse(sub.tree, 4))
     lv = sub.leaves
     nodes = np.zeros(len(wt.kind), L.BVH4_NODE)
-    # An empty slot's box is +inf..+inf: the kernel's min/max slab test gives every ray an
-    # empty interval in it (a box +inf..-inf would span everything there).
+    # An empty slot's box is +inf..+inf, outside everything (the kernel masks the slot by its ref).
     empty = (wt.kind == wide.EMPTY)[..., None]
     nodes["lo"] = np.where(empty, np.inf, wt.lo).transpose(0, 2, 1)
     nodes["hi"] = np.where(empty, np.inf, wt.hi).transpose(0, 2, 1)
