@@ -30,7 +30,7 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
     refs.v = *(__global const uint4 *)n->child;
     /* An empty slot (ref 0: the root is no child) is masked out: its box +inf..+inf would give
      * a ray of infinite length the interval [+inf, +inf]. */
-    return wide_children(cn, cf, lane_bits(refs.v != 0u), refs.s, ref, near, far, pushed);
+    return wide_children(cn, cf, wide_entered(cn, cf, refs.v != 0u), refs.s, ref, near, far, pushed);
 }
 
 #endif

@@ -22,8 +22,6 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     __global const CwbvhNode *n = IMAGE_NODE(CwbvhNode, image, *ref);
-    uint valid = 0u;
-    for (int c = 0; c < 8; ++c) valid |= (n->meta[c] != 0u) << c;
     Lanes cn[PACKET], cf[PACKET];
     for (int i = 0; i < PACKET; ++i) {
         float8 tn = (float8)(near[i]), tf = (float8)(INFINITY);
@@ -41,12 +39,11 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET]
         cn[i].v = tn;
         cf[i].v = MIN((float8)(far[i]), grow_far8(tf));
     }
-    /* Refs of the entered children only (the others are never read). */
-    uint refs[8], entered = 0u;
-    for (int i = 0; i < PACKET; ++i) entered |= lane_bits(cn[i].v <= cf[i].v);
-    for (entered &= valid; entered; entered &= entered - 1u)
-        refs[__builtin_ctz(entered)] = cwbvh_child_ref(n, __builtin_ctz(entered));
-    return wide_children(cn, cf, valid, refs, ref, near, far, pushed);
+    /* Empty slots (meta 0) are masked out; refs of the entered children only (no other is read). */
+    const uint entered = wide_entered(cn, cf, convert_int8(*(__global const uchar8 *)n->meta) != 0);
+    uint refs[8];
+    for (uint e = entered; e; e &= e - 1u) refs[__builtin_ctz(e)] = cwbvh_child_ref(n, __builtin_ctz(e));
+    return wide_children(cn, cf, entered, refs, ref, near, far, pushed);
 }
 
 #endif

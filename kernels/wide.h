@@ -61,18 +61,23 @@ ALWAYS_INLINE void wide_take(int c, const uint refs[ACCEL_MAX_CHILDREN], const L
     }
 }
 
-/* The step's outputs from the children's intervals and refs (by slot): the children in `valid`
- * (a bit per slot) that some ray enters; the nearest becomes *ref, near, far, the others go to
+/* The step's outputs from the children's intervals and refs (by slot) and the children
+ * `entered` (wide_entered): the nearest becomes *ref, near, far, the others go to
  * pushed[0 .. n-2] farthest first, so the nearest but one is popped next; returns n. A child's
  * distance is the nearest entry among the rays that enter it; ties keep slot order. Without
  * WIDE_ORDERED the children go in slot order, the last one entered. */
-ALWAYS_INLINE int wide_children(const Lanes cn[PACKET], const Lanes cf[PACKET], uint valid,
+/* The children (a bit per slot) that some ray enters, of those in `valid` (a lane mask). */
+ALWAYS_INLINE uint wide_entered(const Lanes cn[PACKET], const Lanes cf[PACKET], lanes_mask_t valid)
+{
+    lanes_mask_t in = cn[0].v <= cf[0].v;
+    for (int i = 1; i < PACKET; ++i) in |= cn[i].v <= cf[i].v;
+    return lane_bits(in & valid);
+}
+
+ALWAYS_INLINE int wide_children(const Lanes cn[PACKET], const Lanes cf[PACKET], uint entered,
                          const uint refs[ACCEL_MAX_CHILDREN], uint *ref, float near[PACKET],
                          float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
-    uint entered = 0u;
-    for (int i = 0; i < PACKET; ++i) entered |= lane_bits(cn[i].v <= cf[i].v);
-    entered &= valid;
     const int n = popcount(entered);
 #if WIDE_ORDERED
     if (n > 1) {
