@@ -20,11 +20,11 @@ from rtecl.trace import Tracer
 from test_engine import RayList
 
 
-@pytest.mark.parametrize("accel", ["bkd", "nbvh", "cbvh"])
+@pytest.mark.parametrize("accel", ["bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh", "cwbvh2"])
 def test_relaid_image_traces_identically(rt, accel):
-    sc = BUILTIN_SCENES["room"](0.02)
+    sc = BUILTIN_SCENES["foliage" if accel.endswith("2") else "room"](0.02)
     img = build(sc, accel)
-    relaid, _ = partition(img, 512)
+    relaid, _ = partition(img, 1024)
     lo, hi = sc.bounds
     rays = raygen.random_rays(2000, lo, hi, np.random.default_rng(3))
     a, b = Tracer(img, rt).trace(rays), Tracer(relaid, rt).trace(rays)
