@@ -15,6 +15,11 @@ from rtecl.errors import InputError, RteclError
 #: Rays per launch: bounds device memory for huge ray sets (32 B in, 24 B out per ray).
 CHUNK = 1 << 20
 
+#: Work-group size of the functional kernels (or the device's most, if smaller). PoCL's own choice (4096 on the CPU device) lays
+#: every work-item's private arrays out side by side over megabytes; 64 keeps them in cache
+#: (+6% Conference AO rays on bvh4, measured interleaved with the default).
+LOCAL_SIZE = 64
+
 #: Consecutive rays that share one walk of the tree by default. Results do not depend on it;
 #: on the PoCL CPU device packets of 4 (as in a thread of the engine) measured 2x slower per
 #: ray than single rays on Conference AO rays, so the default is 1.
@@ -105,6 +110,8 @@ class Tracer:
         status = np.empty(-(-n // pk), np.uint32)
         ctx, q = self.rt.context, self.rt.queue
         kernel = self.kernel(any_hit)
+        local = min(LOCAL_SIZE, kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE,
+                                                           self.rt.device))
         seconds = 0.0
         step = min(CHUNK, max(n, 1))
         mf = cl.mem_flags
@@ -117,7 +124,8 @@ class Tracer:
             cl.enqueue_copy(q, d_rays, rays[s : s + m])
             kernel.set_args(self.buffer, d_rays, d_hits, d_counts, d_status, np.uint32(m))
             packets = -(-m // pk)
-            ev = cl.enqueue_nd_range_kernel(q, kernel, (packets,), None)
+            # Work-items past the last packet return at once (trace.cl).
+            ev = cl.enqueue_nd_range_kernel(q, kernel, (-(-packets // local) * local,), (local,))
             cl.enqueue_copy(q, hits[s : s + m], d_hits)
             cl.enqueue_copy(q, counts[s : s + m], d_counts)
             cl.enqueue_copy(q, status[s // pk : s // pk + packets], d_status, wait_for=[ev])
