@@ -91,6 +91,7 @@ class Tracer:
         deepest = (L.MAX_CHILDREN[image.layout] - 1) * depth + 1
         self.stack_size = stack_size or max(32, -(-deepest // 8) * 8)
         self.buffer = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
+        self._capacity, self._device = 0, None
         self.defines = (("ACCEL", str(int(image.layout))), ("VERTEX_LAYOUT", str(int(image.vertex_layout))),
                         ("INSTANCES", str(int(len(image.instances) > 0))),
                         ("STACK_SIZE", str(self.stack_size)), ("PACKET", str(packet)))
@@ -100,6 +101,19 @@ class Tracer:
         keeps each kernel object, so a second call returns the same one)."""
         return self.rt.kernel("trace.cl", "trace", self.defines + (("ANY_HIT", str(int(any_hit))),))
 
+    def _buffers(self, rays: int):
+        """Device buffers for ``rays`` rays: rays, hits, counts, status, kept between calls. A
+        fresh buffer's pages are faulted in by the kernel's first writes, which measured 15-20%
+        of its time on the PoCL device."""
+        if self._capacity < rays:
+            ctx, mf, pk = self.rt.context, cl.mem_flags, self.packet
+            self._capacity = rays
+            self._device = (cl.Buffer(ctx, mf.READ_ONLY, rays * L.RAY.itemsize),
+                            cl.Buffer(ctx, mf.WRITE_ONLY, rays * L.HIT.itemsize),
+                            cl.Buffer(ctx, mf.WRITE_ONLY, rays * L.TRAVERSAL_COUNTS.itemsize),
+                            cl.Buffer(ctx, mf.WRITE_ONLY, -(-rays // pk) * 4))
+        return self._device
+
     def trace(self, rays: np.ndarray, any_hit: bool = False) -> TraceResult:
         """Trace validated rays; raise StackOverflowError naming the first ray that overflowed."""
         rays = validate_rays(rays)
@@ -108,17 +122,13 @@ class Tracer:
         counts = np.empty(n, L.TRAVERSAL_COUNTS)
         pk = self.packet
         status = np.empty(-(-n // pk), np.uint32)
-        ctx, q = self.rt.context, self.rt.queue
+        q = self.rt.queue
         kernel = self.kernel(any_hit)
         local = min(LOCAL_SIZE, kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE,
                                                            self.rt.device))
         seconds = 0.0
         step = min(CHUNK, max(n, 1))
-        mf = cl.mem_flags
-        d_rays = cl.Buffer(ctx, mf.READ_ONLY, step * L.RAY.itemsize)
-        d_hits = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.HIT.itemsize)
-        d_counts = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.TRAVERSAL_COUNTS.itemsize)
-        d_status = cl.Buffer(ctx, mf.WRITE_ONLY, -(-step // pk) * 4)
+        d_rays, d_hits, d_counts, d_status = self._buffers(step)
         for s in range(0, n, step):
             m = min(step, n - s)
             cl.enqueue_copy(q, d_rays, rays[s : s + m])
