@@ -61,11 +61,19 @@ ALWAYS_INLINE void wide_take(int c, const uint refs[ACCEL_MAX_CHILDREN], const L
     }
 }
 
+/* A child's distance: the nearest entry among the rays that enter it. */
+ALWAYS_INLINE float wide_key(const Lanes cn[PACKET], const Lanes cf[PACKET], int c)
+{
+    float k = INFINITY;
+    for (int i = 0; i < PACKET; ++i) k = cn[i].s[c] <= cf[i].s[c] ? MIN(k, cn[i].s[c]) : k;
+    return k;
+}
+
 /* The step's outputs from the children's intervals and refs (by slot) and the children
  * `entered` (wide_entered): the nearest becomes *ref, near, far, the others go to
- * pushed[0 .. n-2] farthest first, so the nearest but one is popped next; returns n. A child's
- * distance is the nearest entry among the rays that enter it; ties keep slot order. Without
- * WIDE_ORDERED the children go in slot order, the last one entered. */
+ * pushed[0 .. n-2] farthest first, so the nearest but one is popped next; returns n. Equal
+ * distances keep slot order. Without WIDE_ORDERED the children go in slot order, the last one
+ * entered. */
 /* The children (a bit per slot) that some ray enters, of those in `valid` (a lane mask). */
 ALWAYS_INLINE uint wide_entered(const Lanes cn[PACKET], const Lanes cf[PACKET], lanes_mask_t valid)
 {
@@ -80,14 +88,21 @@ ALWAYS_INLINE int wide_children(const Lanes cn[PACKET], const Lanes cf[PACKET], 
 {
     const int n = popcount(entered);
 #if WIDE_ORDERED
-    if (n > 1) {
+    if (n == 2) {  /* the common case of several: one comparison */
+        const int c0 = __builtin_ctz(entered), c1 = __builtin_ctz(entered & (entered - 1u));
+        const int near_first = wide_key(cn, cf, c1) <= wide_key(cn, cf, c0);  /* ties: slot order */
+        const int pushed_c = near_first ? c0 : c1;
+        wide_take(pushed_c, refs, cn, cf, &pushed[0].ref, pushed[0].near, pushed[0].far);
+        wide_take(c0 + c1 - pushed_c, refs, cn, cf, ref, near, far);
+        return 2;
+    }
+    if (n > 2) {
         int slot[ACCEL_MAX_CHILDREN];
         float key[ACCEL_MAX_CHILDREN];
         int m = 0;
         for (; entered; entered &= entered - 1u) {
             const int c = __builtin_ctz(entered);  /* the lowest set bit (PoCL calls clz out of line) */
-            float k = INFINITY;
-            for (int i = 0; i < PACKET; ++i) k = cn[i].s[c] <= cf[i].s[c] ? MIN(k, cn[i].s[c]) : k;
+            const float k = wide_key(cn, cf, c);
             int j = m++;
             for (; j > 0 && key[j - 1] < k; --j) {
                 key[j] = key[j - 1];
