@@ -8,9 +8,9 @@ structure the cold build seconds (a fresh build, not the cache) and the image si
 of primary rays (closest hit) and AO rays (any hit) per structure and for Embree, and the ratio
 rtecl / Embree. Every repeat runs Embree and then every structure on the same rays, so that a
 slow spell of the machine hits them alike; the figures are medians over --repeat. Embree runs on
-one thread (embreex); rtecl on every compute unit of the device. ``cpu/wall`` is the process CPU
-time over the kernel's wall time (about the compute units rtecl got: on a shared virtual machine
-a core may be lost to steal, which halves the wall-clock figure but not the CPU-time one).
+one thread (embreex); rtecl on every compute unit of the device. ``busy`` is the process CPU
+time over the wall time of a trace call (the compute units rtecl got: on a shared virtual
+machine another process or steal may take a core, which halves rtecl's figure but not Embree's).
 """
 
 from __future__ import annotations
@@ -55,10 +55,11 @@ def _cpu_s() -> float:
 
 
 def rtecl_time(tracer, rays, any_hit):
-    """(kernel seconds, process CPU seconds) of one trace."""
-    c0 = _cpu_s()
+    """(kernel seconds, compute units busy) of one trace: the process CPU time over the wall time
+    of the whole call (copies included)."""
+    c0, t0 = _cpu_s(), time.perf_counter()
     kernel_s = tracer.trace(rays, any_hit=any_hit).kernel_s
-    return kernel_s, _cpu_s() - c0
+    return kernel_s, (_cpu_s() - c0) / (time.perf_counter() - t0)
 
 
 def main():
@@ -97,25 +98,25 @@ def main():
     for label, rays, any_hit in (("primary", primary, False), ("AO", ao, True)):
         for tracer in tracers.values():
             tracer.trace(rays[:4096], any_hit=any_hit)  # compile and first touch
-        embree, wall, cpu = [], {a: [] for a in tracers}, {a: [] for a in tracers}
+        embree, wall, busy = [], {a: [] for a in tracers}, {a: [] for a in tracers}
         for _ in range(args.repeat):  # interleaved: a slow spell hits every contender
             embree.append(embree_time(es, rays, any_hit))
             for a, tracer in tracers.items():
-                w, c = rtecl_time(tracer, rays, any_hit)
+                w, b = rtecl_time(tracer, rays, any_hit)
                 wall[a].append(w)
-                cpu[a].append(c)
+                busy[a].append(b)
         e = len(rays) / statistics.median(embree) / 1e6
         for a in tracers:
             m = len(rays) / statistics.median(wall[a]) / 1e6
-            rows.append((label, a, len(rays), m, e, statistics.median(cpu[a]) / statistics.median(wall[a])))
+            rows.append((label, a, len(rays), m, e, statistics.median(busy[a])))
     print(f"\n{'rays':8} {'accel':6} {'count':>10} {'rtecl Mrays/s':>14} {'embree Mrays/s':>15} {'ratio':>7} "
-          f"{'cpu/wall':>9}")
+          f"{'busy':>5}")
     for label, accel, n, m, e, cores in rows:
-        print(f"{label:8} {accel:6} {n:>10,} {m:>14.2f} {e:>15.2f} {m / e:>7.2f}x {cores:>9.2f}")
+        print(f"{label:8} {accel:6} {n:>10,} {m:>14.2f} {e:>15.2f} {m / e:>7.2f}x {cores:>5.2f}")
     best = max((r for r in rows if r[0] == "AO"), key=lambda r: r[3])
     print(f"\nbest AO structure: {best[1]}, {best[3]:.2f} Mrays/s = {best[3] / best[4]:.2f}x embree "
           f"(gate >= 1.0x, goal 1.5x; embree on one thread, rtecl on {rt.device.max_compute_units} compute "
-          f"units, {best[5]:.2f} of them busy on the median)")
+          f"units, {best[5]:.2f} busy)")
 
 
 if __name__ == "__main__":
