@@ -15,6 +15,11 @@ from rtecl.errors import InputError, RteclError
 #: Rays per launch: bounds device memory for huge ray sets (32 B in, 24 B out per ray).
 CHUNK = 1 << 20
 
+#: Work-group size of the functional kernels (or the device's most, if smaller). PoCL's own choice (4096 on the CPU device) lays
+#: every work-item's private arrays out side by side over megabytes; 64 keeps them in cache
+#: (+6% Conference AO rays on bvh4, measured interleaved with the default).
+LOCAL_SIZE = 64
+
 #: Consecutive rays that share one walk of the tree by default. Results do not depend on it;
 #: on the PoCL CPU device packets of 4 (as in a thread of the engine) measured 2x slower per
 #: ray than single rays on Conference AO rays, so the default is 1.
@@ -81,12 +86,33 @@ class Tracer:
         self.packet = packet
         depth = int(image.header["max_depth"])
         # Functional kernels are references, not the hardware: by default their stack holds the
-        # deepest path, so they never overflow; the engine has the spec's 32 entries.
-        self.stack_size = stack_size or max(32, -(-(depth + 1) // 8) * 8)
+        # deepest path (a node pushes all its children but one), so they never overflow; the
+        # engine has the spec's 32 entries.
+        deepest = (L.MAX_CHILDREN[image.layout] - 1) * depth + 1
+        self.stack_size = stack_size or max(32, -(-deepest // 8) * 8)
         self.buffer = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
-        defines = (("ACCEL", str(int(image.layout))), ("STACK_SIZE", str(self.stack_size)),
-                   ("PACKET", str(packet)))
-        self.kernel = rt.kernel("trace.cl", "trace", defines)
+        self._capacity, self._device = 0, None
+        self.defines = (("ACCEL", str(int(image.layout))), ("VERTEX_LAYOUT", str(int(image.vertex_layout))),
+                        ("INSTANCES", str(int(len(image.instances) > 0))),
+                        ("STACK_SIZE", str(self.stack_size)), ("PACKET", str(packet)))
+
+    def kernel(self, any_hit: bool):
+        """The closest-hit or the any-hit build of trace.cl (built on first use; the runtime
+        keeps each kernel object, so a second call returns the same one)."""
+        return self.rt.kernel("trace.cl", "trace", self.defines + (("ANY_HIT", str(int(any_hit))),))
+
+    def _buffers(self, rays: int):
+        """Device buffers for ``rays`` rays: rays, hits, counts, status, kept between calls. A
+        fresh buffer's pages are faulted in by the kernel's first writes, which measured 15-20%
+        of its time on the PoCL device."""
+        if self._capacity < rays:
+            ctx, mf, pk = self.rt.context, cl.mem_flags, self.packet
+            self._capacity = rays
+            self._device = (cl.Buffer(ctx, mf.READ_ONLY, rays * L.RAY.itemsize),
+                            cl.Buffer(ctx, mf.WRITE_ONLY, rays * L.HIT.itemsize),
+                            cl.Buffer(ctx, mf.WRITE_ONLY, rays * L.TRAVERSAL_COUNTS.itemsize),
+                            cl.Buffer(ctx, mf.WRITE_ONLY, -(-rays // pk) * 4))
+        return self._device
 
     def trace(self, rays: np.ndarray, any_hit: bool = False) -> TraceResult:
         """Trace validated rays; raise StackOverflowError naming the first ray that overflowed."""
@@ -96,21 +122,20 @@ class Tracer:
         counts = np.empty(n, L.TRAVERSAL_COUNTS)
         pk = self.packet
         status = np.empty(-(-n // pk), np.uint32)
-        ctx, q = self.rt.context, self.rt.queue
+        q = self.rt.queue
+        kernel = self.kernel(any_hit)
+        local = min(LOCAL_SIZE, kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE,
+                                                           self.rt.device))
         seconds = 0.0
         step = min(CHUNK, max(n, 1))
-        mf = cl.mem_flags
-        d_rays = cl.Buffer(ctx, mf.READ_ONLY, step * L.RAY.itemsize)
-        d_hits = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.HIT.itemsize)
-        d_counts = cl.Buffer(ctx, mf.WRITE_ONLY, step * L.TRAVERSAL_COUNTS.itemsize)
-        d_status = cl.Buffer(ctx, mf.WRITE_ONLY, -(-step // pk) * 4)
+        d_rays, d_hits, d_counts, d_status = self._buffers(step)
         for s in range(0, n, step):
             m = min(step, n - s)
             cl.enqueue_copy(q, d_rays, rays[s : s + m])
-            self.kernel.set_args(self.buffer, d_rays, d_hits, d_counts, d_status,
-                                 np.uint32(m), np.int32(any_hit))
+            kernel.set_args(self.buffer, d_rays, d_hits, d_counts, d_status, np.uint32(m))
             packets = -(-m // pk)
-            ev = cl.enqueue_nd_range_kernel(q, self.kernel, (packets,), None)
+            # Work-items past the last packet return at once (trace.cl).
+            ev = cl.enqueue_nd_range_kernel(q, kernel, (-(-packets // local) * local,), (local,))
             cl.enqueue_copy(q, hits[s : s + m], d_hits)
             cl.enqueue_copy(q, counts[s : s + m], d_counts)
             cl.enqueue_copy(q, status[s // pk : s // pk + packets], d_status, wait_for=[ev])

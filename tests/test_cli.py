@@ -52,15 +52,20 @@ def test_unknown_device(capsys):
 def test_scene_info(capsys, tmp_path):
     code, out, _ = run(capsys, "scene", "info", "tiny", "--json", str(tmp_path / "i.json"))
     assert code == 0
-    for accel in ("bkd", "nbvh", "cbvh"):
-        assert accel in out
     info = json.loads((tmp_path / "i.json").read_text())
     accels = info["accels"]
+    # Every structure; no two-level ones, as tiny shares no mesh.
+    assert list(accels) == ["bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh"]
+    for accel in accels:
+        assert f"\n{accel:6} " in out
     # 26 triangles (worked out in test_scenes), a B-KD leaf each; binary trees: the node BVH
     # has 2 x leaves - 1 nodes, the child BVH (no leaf nodes) leaves - 1.
     assert info["triangles"] == 26 and (accels["bkd"]["leaves"], accels["bkd"]["nodes"]) == (26, 25)
+    assert (accels["bkd16"]["leaves"], accels["bkd16"]["nodes"]) == (26, 25)
+    assert accels["bkd16"]["bytes"] < accels["bkd"]["bytes"]
     assert accels["nbvh"]["nodes"] == 2 * accels["nbvh"]["leaves"] - 1
     assert accels["cbvh"]["nodes"] == accels["cbvh"]["leaves"] - 1
+    assert accels["cwbvh"]["params"]["max_leaf_size"] == 3
     # The whole node BVH (32 B nodes) fits one 32 kB treelet, whichever the cut.
     tree_bytes = 32 * accels["nbvh"]["nodes"]
     for method in ("cost", "greedy", "merged"):
@@ -68,6 +73,33 @@ def test_scene_info(capsys, tmp_path):
         assert (tl["treelets"], tl["bytes_min"], tl["bytes_max"]) == (1, tree_bytes, tree_bytes)
         assert tl["mean_fill"] == pytest.approx(tree_bytes / 32768)
         assert f"{method:6} treelets of 32 kB" in out
+
+
+def test_scene_info_two_level_and_indexed(capsys, tmp_path):
+    code, out, err = run(capsys, "scene", "info", "foliage:0.02", "--accel", "cwbvh", "--accel", "bkd16",
+                         "--two-level", "--vertex-layout", "indexed", "--json", str(tmp_path / "i.json"))
+    assert code == 0, err
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert list(info["accels"]) == ["cwbvh2", "bkd162"]
+    for rec in info["accels"].values():
+        assert rec["params"]["two_level"] and rec["params"]["vertex_layout"] == "indexed"
+    assert "40 instances of shared bottom trees" in out
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--accel", "octree"], ["octree", "bkd16", "cwbvh"]),
+    (["--accel", "cwbvh", "--leaf-size", "4"], ["max_leaf_size", "1 to 3", "got 4"]),
+    (["--accel", "bvh4", "--leaf-size", "17"], ["max_leaf_size", "1 to 16", "17"]),
+    (["--accel", "bvh4", "--two-level"], ["tiny", "2 or more instances"]),
+    (["--accel", "bkd2", "--two-level"], ["bkd2", "two-level already"]),
+])
+def test_bad_structure_options(capsys, args, words):
+    code, _, err = run(capsys, "scene", "info", "tiny", *args)
+    if "octree" in args:  # click's own choice check: one line too, exit status 2
+        assert code == 2 and all(w in err for w in words)
+        return
+    line = one_line_error(code, err)
+    assert all(w in line for w in words), line
 
 
 def test_unknown_scene(capsys):
@@ -86,8 +118,8 @@ def test_trace_roundtrip(capsys, tmp_path):
     np.save(tmp_path / "rays.npy", rays)
     out = tmp_path / "hits.npz"
     js = tmp_path / "t.json"
-    code, _, err = run(capsys, "trace", "--scene", "cube", "--accel", "cbvh", "--rays", str(tmp_path / "rays.npy"),
-                       "--out", str(out), "--json", str(js))
+    code, _, err = run(capsys, "trace", "--scene", "cube", "--accel", "cwbvh", "--vertex-layout", "indexed",
+                       "--rays", str(tmp_path / "rays.npy"), "--out", str(out), "--json", str(js))
     assert code == 0, err
     t, prim, u, v = brute_force(load_scene("cube"), rays)
     assert (prim >= 0).all()  # every ray starts inside the closed cube
@@ -97,6 +129,7 @@ def test_trace_roundtrip(capsys, tmp_path):
             np.testing.assert_array_equal(z[name], want)
     report = json.loads(js.read_text())
     assert report["rays"] == 1000 and report["trace_s"] > 0 and report["mrays_per_s"] > 0
+    assert report["accel"] == "cwbvh" and report["vertex_layout"] == "indexed"
     assert {"build_s", "device"} <= report.keys()
 
 

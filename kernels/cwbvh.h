@@ -1,0 +1,49 @@
+/* Compressed 8-wide BVH traversal step (rtecl.layouts.CWBVH_NODE; Ylitie, Karras and Laine
+ * 2017): the children's 8-bit boxes decoded against the node's origin and power-of-two steps
+ * (exactly as the builder checked them, so they contain the exact boxes), one float8 slab test
+ * per ray (slab_clip's arithmetic, lane by lane), then the children entered, nearest first
+ * (wide.h). Empty slots (meta 0) are masked out. */
+#ifndef RTECL_CWBVH_H
+#define RTECL_CWBVH_H
+#define ACCEL_MAX_CHILDREN 8
+#include "wide.h"
+
+/* Child slot c's ref: an inner node (child_base + the inner children below c), the leaf's
+ * triangles or its instance (tri_base + the meta byte's offset). */
+ALWAYS_INLINE uint cwbvh_child_ref(__global const CwbvhNode *n, int c)
+{
+    const uint imask = n->imask, meta = n->meta[c];
+    if ((imask >> c) & 1u) return MAKE_REF(REF_INNER, n->child_base + popcount(imask & ((1u << c) - 1u)));
+    const uint first = n->tri_base + (meta & 31u);
+    return (meta >> 5) == 2u ? MAKE_REF(REF_INSTANCE, first) : MAKE_LEAF_RANGE(first, popcount(meta >> 5));
+}
+
+ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+                      float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
+{
+    __global const CwbvhNode *n = IMAGE_NODE(CwbvhNode, image, *ref);
+    Lanes cn[PACKET], cf[PACKET];
+    for (int i = 0; i < PACKET; ++i) {
+        float8 tn = (float8)(near[i]), tf = (float8)(INFINITY);
+#pragma unroll
+        for (int a = 0; a < 3; ++a) {
+            /* Rows of 8 bytes at 8 B aligned offsets (80 B nodes): plain vector loads. */
+            const float8 org = (float8)(n->p[a]), step = (float8)(as_float((uint)n->e[a] << 23));
+            const float8 lo = org + convert_float8(*(__global const uchar8 *)n->qlo[a]) * step;
+            const float8 hi = org + convert_float8(*(__global const uchar8 *)n->qhi[a]) * step;
+            const float8 o = (float8)(p[i].org[a]), id = (float8)(p[i].invd[a]);
+            const float8 t0 = (lo - o) * id, t1 = (hi - o) * id;
+            tn = MAX(tn, MIN(t0, t1));
+            tf = MIN(tf, MAX(t0, t1));
+        }
+        cn[i].v = tn;
+        cf[i].v = MIN((float8)(far[i]), grow_far8(tf));
+    }
+    /* Empty slots (meta 0) are masked out; refs of the entered children only (no other is read). */
+    const uint entered = wide_entered(cn, cf, convert_int8(*(__global const uchar8 *)n->meta) != 0);
+    uint refs[8];
+    for (uint e = entered; e; e &= e - 1u) refs[__builtin_ctz(e)] = cwbvh_child_ref(n, __builtin_ctz(e));
+    return wide_children(cn, cf, entered, refs, ref, near, far, pushed);
+}
+
+#endif
