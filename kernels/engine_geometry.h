@@ -1,17 +1,22 @@
 /* A unit's geometry unit (SPEC §1.3): triangle tests and, in a two-level hierarchy, the
  * transformation of rays into a bottom tree's space. It fetches three vertices or three matrix
  * rows through the L1 vertex cache and waits for all three; a thread holds it GEOM_CYCLES
- * cycles (2 per ray, or per active ray with GEOM_SKIP_MASKED), latency GEOM_LAT. */
+ * cycles (2 per ray, or per active ray with GEOM_SKIP_MASKED), latency GEOM_LAT. With vertex
+ * layout INDEXED (kernels/vertices.h) a triangle's 16 B index record is fetched first through
+ * the same cache, and the vertex fetches wait for it: a miss on it sends the thread away until
+ * it arrives (the issue cycle used), and every indexed triangle holds the unit GEOM_INDEX_CYCLES
+ * more cycles to issue the dependent fetch. */
 #ifndef RTECL_ENGINE_GEOMETRY_H
 #define RTECL_ENGINE_GEOMETRY_H
 #include "engine_traversal.h"
 
-/* Three 16 B requests through the L1 vertex cache; the cycle all three are there. */
-ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, EngineState *state, uint addr, ulong now)
+/* Three 16 B requests through the L1 vertex cache (vertices or an instance's matrix rows); the
+ * cycle all three are there. */
+ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, EngineState *state, const uint addr[3], ulong now)
 {
     ulong ready = now;
     for (uint k = 0; k < 3; ++k) {
-        const ulong r = l1_request(machine, unit, state, L1_VERTEX, addr + 16u * k, now);  /* MAX evaluates twice */
+        const ulong r = l1_request(machine, unit, state, L1_VERTEX, addr[k], now);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
     COUNT(unit, L1_VERTEX_BYTES) += 48;
@@ -48,8 +53,9 @@ ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, Engin
                                  __global EngineThread *thread, int tid, ulong now, uint *status)
 {
     const uint index = REF_INDEX(thread->ref);
-    const uint addr = image_header(machine->image)->inst_offset + index * (uint)sizeof(Instance);
-    if (!(thread->flags & TF_FETCHED) && geom_miss(unit, thread, fetch_rows(machine, unit, state, addr, now), now)) return 1u;
+    const uint base = image_header(machine->image)->inst_offset + index * (uint)sizeof(Instance);
+    const uint rows[3] = {base, base + 16u, base + 32u};
+    if (!(thread->flags & TF_FETCHED) && geom_miss(unit, thread, fetch_rows(machine, unit, state, rows, now), now)) return 1u;
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     __global const Instance *inst = image_instance(machine->image, index);
 #if TREELETS
@@ -104,24 +110,40 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, EngineSta
     uint first, count;
     accel_leaf(thread->ref, &first, &count);
     const uint index = first + thread->leaf_k;
-    const uint addr = image_header(machine->image)->tri_offset + index * (uint)sizeof(Triangle);
-    if (!(thread->flags & TF_FETCHED) && geom_miss(unit, thread, fetch_rows(machine, unit, state, addr, now), now)) return 1u;
-    thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
+    if (!(thread->flags & TF_FETCHED)) {
+#if GEOM_INDEX_FETCH
+        if (!(thread->flags & TF_INDEXED)) {
+            const ulong r = l1_request(machine, unit, state, L1_VERTEX, geom_index_addr(machine->image, index), now);
+            COUNT(unit, L1_VERTEX_BYTES) += sizeof(TriIndex);
+            thread->flags |= TF_INDEXED;
+            if (geom_miss(unit, thread, r, now)) {
+                thread->flags &= ~TF_FETCHED;  /* the index record only: the vertices are still to fetch */
+                return 1u;
+            }
+        }
+#endif
+        uint addr[3];
+        geom_vertex_addrs(machine->image, index, addr);
+        if (geom_miss(unit, thread, fetch_rows(machine, unit, state, addr, now), now)) return 1u;
+    }
+    thread->flags &= ~(TF_FETCHED | TF_MEMWAIT | TF_INDEXED);
     uint busy = GEOM_CYCLES;
 #if GEOM_SKIP_MASKED
     busy = 0u;
     for (int i = 0; i < 4; ++i) busy += thread->near[i] <= thread->far[i] ? GEOM_CYCLES_PER_RAY : 0u;
     busy = MAX(busy, 1u);
 #endif
-    __global const Triangle *tri = image_triangles(machine->image) + index;
+    busy += GEOM_INDEX_FETCH * GEOM_INDEX_CYCLES;
+    __global const float *vert[3];
+    const int file_prim = tri_load(machine->image, index, vert);
     for (int i = 0; i < 4; ++i) {
         if (!(thread->near[i] <= thread->far[i])) continue;
         RayPre p = thread->pre[i];
         float t, u, v;
         COUNT(unit, TRIANGLE_TESTS)++;
         const uint base = thread->inst[i] ? image_instance(machine->image, thread->inst[i] - 1u)->prim_base : 0u;
-        const int prim = (int)base + tri->prim;
-        if (triangle_intersect(&p, tri, thread->tmin[i], MIN(thread->tmax[i], thread->best_t[i]), &t, &u, &v) &&
+        const int prim = (int)base + file_prim;
+        if (triangle_test(&p, vert[0], vert[1], vert[2], thread->tmin[i], MIN(thread->tmax[i], thread->best_t[i]), &t, &u, &v) &&
             hit_better(t, prim, thread->best_t[i], thread->hit[i].prim)) {
             thread->hit[i] = (Hit){t, prim, u, v};
             thread->best_t[i] = t;

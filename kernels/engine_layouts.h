@@ -31,6 +31,7 @@ typedef struct { uint tag; uint pad; ulong stamp; ulong ready; } CacheWay;      
 #define TF_MEMWAIT 2u   /* waiting for a cache fill */
 #define TF_POP 4u       /* the next traversal pass starts with a stack pop */
 #define TF_OVERFLOW 8u  /* no stack entry left for a bottom tree's exit entry */
+#define TF_INDEXED 16u  /* vertex layout INDEXED: the triangle's index record has arrived */
 typedef struct {
     ulong ready; ulong since; uint state; uint flags; uint ref; uint sp;
     uint leaf_k; uint nrays; uint treelet; uint pad;

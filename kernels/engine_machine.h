@@ -8,17 +8,21 @@
 #define PACKET 4
 #define STACK_SPACE __global
 #include "engine_layouts.h"
+#include "accel.h"
+#include "vertices.h"
+/* The node record of the structure: one fetch delivers it whole, over as many lines as it spans. */
 #if ACCEL == 1
-#include "bkd.h"
 typedef BkdNode Node;
 #elif ACCEL == 2
-#include "nbvh.h"
 typedef NbvhNode Node;
 #elif ACCEL == 3
-#include "cbvh.h"
 typedef CbvhNode Node;
+#elif ACCEL == 4
+typedef Bkd16Node Node;
+#elif ACCEL == 5
+typedef Bvh4Node Node;
 #else
-#error "ACCEL must be 1, 2 or 3"
+typedef CwbvhNode Node;
 #endif
 
 #define NEVER ((ulong)-1)

@@ -106,8 +106,8 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, EngineSta
     int n_push = MAX(n_children - 1, 0), go = n_children > 0;
 #if TREELETS && CROSSING_DEFER
     /* A child in another treelet is not entered: every ray it concerns keeps it on its own
-     * stack and resumes it from that treelet's queue. The farther child is kept first, so that
-     * the nearer one is resumed first. */
+     * stack and resumes it from that treelet's queue. Farther children are kept first (the
+     * pushed ones come farthest first), so that nearer ones are resumed first. */
     const uint t = thread->treelet;
     uint space[4];
     for (int i = 0; i < 4; ++i) space[i] = thread->inst[i];
@@ -119,10 +119,15 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, EngineSta
         n_push = go = 0;
     }
 #endif
-    if (n_push && outside_treelet(machine, t, pushed[0].ref)) {
-        if (defer(unit, thread, tid, pushed[0].ref, pushed[0].near, pushed[0].far, space)) return PASS_RAY_STACK_OVERFLOW;
-        n_push = 0;
+    int kept = 0;  /* the pushed children of this treelet, in order */
+    for (int k = 0; k < n_push; ++k) {
+        if (!outside_treelet(machine, t, pushed[k].ref)) {
+            pushed[kept++] = pushed[k];
+        } else if (defer(unit, thread, tid, pushed[k].ref, pushed[k].near, pushed[k].far, space)) {
+            return PASS_RAY_STACK_OVERFLOW;
+        }
     }
+    n_push = kept;
     if (go && outside_treelet(machine, t, ref)) {
         if (defer(unit, thread, tid, ref, near, far, space)) return PASS_RAY_STACK_OVERFLOW;
         go = 0;

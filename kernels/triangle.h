@@ -44,13 +44,6 @@ ALWAYS_INLINE int triangle_test(const RayPre *p, __global const float *v0, __glo
     return 1;
 }
 
-/* triangle_test of a TRIANGLE record (vertex layout COPIES), as the engine fetches it. */
-ALWAYS_INLINE int triangle_intersect(const RayPre *p, __global const Triangle *tri,
-                              float tmin, float tmax, float *t, float *u, float *v)
-{
-    return triangle_test(p, tri->v0, tri->v1, tri->v2, tmin, tmax, t, u, v);
-}
-
 /* Closest-hit order: nearer first, equal distances broken by the smaller file index, so that the
  * result does not depend on the order in which a traversal meets the triangles. */
 ALWAYS_INLINE int hit_better(float t, int prim, float best_t, int best_prim)

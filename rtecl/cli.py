@@ -22,8 +22,6 @@ from rtecl.outputs import check_output, check_output_folder, write_output, write
 
 #: Every structure, flat and two-level (a 2 suffix: bkd2 is the two-level B-KD tree).
 ACCEL_NAMES = tuple(ACCELS)
-#: The structures the cycle-level engine's kernel models so far.
-ENGINE_ACCELS = ("bkd", "nbvh", "cbvh", "bkd2", "nbvh2", "cbvh2")
 
 
 #: More campaign workers than this per core only slow each other down.
@@ -77,11 +75,11 @@ def format_options(f):
     return f
 
 
-def ao_frame_options(f, accels=ENGINE_ACCELS):
+def ao_frame_options(f):
     """Scene, structure, AO sampling and image size: what ``render`` and ``simulate`` share."""
     for opt in reversed([
         click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default)."),
-        click.option("--accel", type=click.Choice(accels), default="bkd", show_default=True),
+        click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True),
         click.option("--spp", type=click.IntRange(1, MAX_SPP), default=16, show_default=True,
                      help=f"AO rays per pixel (at most {MAX_SPP}: a ray's spawn count is packed in 15 bits)."),
         click.option("--width", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
@@ -94,11 +92,6 @@ def ao_frame_options(f, accels=ENGINE_ACCELS):
     ]):
         f = opt(f)
     return f
-
-
-def render_frame_options(f):
-    """``ao_frame_options`` with every structure (the functional kernels trace them all)."""
-    return ao_frame_options(f, ACCEL_NAMES)
 
 
 def _params(bins, leaf_size, vertex_layout="copies"):
@@ -285,7 +278,7 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
 
 
 @cli.command()
-@render_frame_options
+@ao_frame_options
 @click.option("--out", "out_path", default="ao.png", show_default=True, type=click.Path(dir_okay=False),
               help="Image file: .png (8-bit sRGB) or .exr (float).")
 @build_options
@@ -373,13 +366,14 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
               help="Write the AO image (.png or .exr).")
 @build_options
+@format_options
 @device_option
 def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, batch, config_path,
              l2, l1_kb, l1_ways, l1_line, l2_kb, threads, mem_latency, l2_latency, clock_ghz, launch_cycles,
              stack_spill, treelets, treelet_kb, treelet_partition, treelet_charge, treelet_crossing,
              queue_capacity, trav_planes_per_cycle, units, scheduler, mem_channels, mem_gbs, mem_row_bytes,
              mem_row_hit, mem_row_miss, io_cycles_per_thread, json_path, image_path, bins, leaf_size,
-             cache_dir, device):
+             cache_dir, two_level, vertex_layout, device):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
     import dataclasses
 
@@ -419,11 +413,12 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     if shader == "continuation" and in_flight > spp:
         raise InputError(f"--in-flight {in_flight}: expected at most --spp ({spp}), the AO rays a pixel has")
     check_frame(cam.width, cam.height, spp, batch)
-    img = _build(sc, accel, bins, leaf_size, cache_dir)
+    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     ao = AOParams(spp=spp, length=ao_length, seed=seed)
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True)
     rec = result.record
-    click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {accel}, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
+    click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {_accel_name(accel, two_level)}, "
+               f"{vertex_layout} vertices, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
                f"treelets {'on' if cfg.treelets else 'off'}, {cfg.units} unit{'s' if cfg.units > 1 else ''}, "
                f"{cam.width}x{cam.height}x{spp} on {rt.name}")
     click.echo(format_column(rec))

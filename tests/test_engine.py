@@ -8,7 +8,7 @@ import pytest
 
 from rtecl import layouts as L
 from rtecl.engine import records as R
-from rtecl.accel import build
+from rtecl.accel import BuildParams, build
 from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine.frame import ConservationError, run_frame
@@ -58,10 +58,17 @@ def random_rays(scene, n, seed, tmax=np.inf):
     return raygen.random_rays(n, lo, hi, np.random.default_rng(seed), tmax)
 
 
-@pytest.mark.parametrize("accel", ["bkd", "nbvh", "cbvh"])
-def test_hits_equal_functional_kernels(rt, accel):
+#: Extra issue cycles of a node test in the area-aware variant at 4 plane tests per cycle:
+#: ceil(plane tests / 4) - 1 for the B-KD nodes (4 tests, in both sizes), the node BVH (6), the
+#: child BVH (12), the 4-wide BVH (4 boxes: 24) and the 8-wide one (8 boxes: 48).
+AREA_AWARE_EXTRA = {"bkd": 0, "bkd16": 0, "nbvh": 1, "cbvh": 2, "bvh4": 5, "cwbvh": 11}
+
+
+@pytest.mark.parametrize("vertex_layout", ["copies", "indexed"])
+@pytest.mark.parametrize("accel", sorted(AREA_AWARE_EXTRA))
+def test_hits_equal_functional_kernels(rt, accel, vertex_layout):
     sc = BUILTIN_SCENES["room"](0.02)
-    img = build(sc, accel)
+    img = build(sc, accel, BuildParams(vertex_layout=vertex_layout))
     rays = random_rays(sc, 3000, 1)
     rays[::4, 7] = 0.5  # some short rays
     any_hit = np.zeros(len(rays), bool)
@@ -70,13 +77,18 @@ def test_hits_equal_functional_kernels(rt, accel):
     # By default every pass holds the traversal unit's issue slot one cycle (SPEC §1.2).
     c = frame.counters
     assert c["trav_busy_cycles"] == c["trav_passes"]
-    # Area-aware, 4 plane tests per cycle: a node test holds it ceil(plane tests / 4) cycles,
-    # 1, 2, 3 for the B-KD tree (4 tests), the node BVH (6) and the child BVH (12).
-    _, aware = engine_trace(Engine(img, rt, EngineConfig(trav_planes_per_cycle=4)), rays, any_hit)
-    a = aware.counters
-    extra = {"bkd": 0, "nbvh": 1, "cbvh": 2}[accel]
-    assert a["trav_busy_cycles"] == a["trav_passes"] + extra * a["node_fetches"]
-    assert a["node_fetches"] == c["node_fetches"] and aware.cycles >= frame.cycles
+    # The geometry unit: 8 cycles a triangle (SPEC §1.3), one more to issue an indexed
+    # triangle's vertex fetches after its index record; four requests instead of three.
+    indexed = vertex_layout == "indexed"
+    assert c["geom_busy_cycles"] == c["geom_passes"] * (8 + indexed)
+    assert c["l1_vertex_access"] == c["geom_passes"] * (3 + indexed)
+    assert c["l1_vertex_bytes"] == c["geom_passes"] * (48 + 16 * indexed)
+    if not indexed:
+        # Area-aware, 4 plane tests per cycle: a node test holds it ceil(plane tests / 4) cycles.
+        _, aware = engine_trace(Engine(img, rt, EngineConfig(trav_planes_per_cycle=4)), rays, any_hit)
+        a = aware.counters
+        assert a["trav_busy_cycles"] == a["trav_passes"] + AREA_AWARE_EXTRA[accel] * a["node_fetches"]
+        assert a["node_fetches"] == c["node_fetches"] and aware.cycles >= frame.cycles
     closest = Tracer(img, rt).trace(rays)
     occl = Tracer(img, rt).trace(rays, any_hit=True)
     c = ~any_hit
@@ -158,6 +170,28 @@ def test_cycle_counts_worked_out_by_hand(rt, l2):
     res, _ = engine_trace(eng, _down(3.25), False)
     assert res["hit"]["prim"][0] == 1
     assert res["cycle"][0] - t0 == 1 + trav + (cfg.l2_latency + cfg.mem_latency if l2 else cfg.mem_latency) + geom
+
+
+@pytest.mark.parametrize("l2", [False, True])
+def test_indexed_vertices_cycle_counts_worked_out_by_hand(rt, l2):
+    sc = _two_triangles()
+    cfg = EngineConfig(l2=l2)
+    eng = Engine(build(sc, "bkd", BuildParams(vertex_layout="indexed")), rt, cfg)
+    lat, trav, geom = cfg.mem_latency + (cfg.l2_latency if l2 else 0), cfg.trav_latency, cfg.geom_latency
+    # Cold: the root misses; then triangle A's 16 B index record misses, and only when it is
+    # there can the unit ask for the three vertices it names, which miss too (one 64 B L2 line:
+    # the first request misses, the others merge with it), then 36 cycles of geometry.
+    res, f = engine_trace(eng, _down(0.25), False)
+    assert res["hit"]["prim"][0] == 0 and res["cycle"][0] == lat + trav + lat + lat + geom
+    c = f.counters
+    assert (c["l1_vertex_access"], c["l1_vertex_miss"], c["l1_vertex_bytes"]) == (4, 4, 64)
+    # The unit issued twice for the misses (the index record, then the vertices) and held the
+    # triangle 8 + 1 cycles: the dependent fetch's issue cycle.
+    assert c["geom_busy_cycles"] == 8 + 1 and c["geom_passes"] == 1
+    # Warm: everything hits; the dependent fetch costs the unit its cycle, not the ray latency.
+    t0 = eng.now
+    res, _ = engine_trace(eng, _down(0.5), False)
+    assert res["hit"]["prim"][0] == 0 and res["cycle"][0] - t0 == 1 + trav + geom
 
 
 def test_workload_that_fits_in_l1_misses_each_line_once(rt):

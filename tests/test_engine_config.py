@@ -10,7 +10,7 @@ from rtecl.errors import InputError
 
 SPEC = {
     "units": 1, "threads": 64, "stack_entries": 32, "stack_spill": False, "trav_latency": 14, "trav_planes_per_cycle": 0,
-    "geom_latency": 36, "geom_cycles_per_ray": 2, "geom_skip_masked": False,
+    "geom_latency": 36, "geom_cycles_per_ray": 2, "geom_index_cycles": 1, "geom_skip_masked": False,
     "l1_node_kb": 32, "l1_node_ways": 4, "l1_node_line": 16,
     "l1_vertex_kb": 32, "l1_vertex_ways": 4, "l1_vertex_line": 16,
     "l2": False, "l2_kb": 1024, "l2_ways": 4, "l2_line": 64, "l2_latency": 100,

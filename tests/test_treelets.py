@@ -38,7 +38,7 @@ def _queues_are_empty(rt, eng):
     return not queues["size"].any() and int(s["queued"]) == 0 and int(s["pool_used"]) == 0 and eng.queued == 0
 
 
-@pytest.mark.parametrize("accel", ["bkd", "nbvh", "cbvh"])
+@pytest.mark.parametrize("accel", ["bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh"])
 @pytest.mark.parametrize("crossing, partition_name", [("stop", "cost"), ("stop", "greedy"),
                                                       ("stop", "merged"), ("defer", "cost")])
 def test_engine_hits_with_treelets_equal_hits_without(rt, accel, crossing, partition_name):

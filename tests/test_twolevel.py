@@ -6,7 +6,7 @@ import pytest
 import trimesh
 
 import raygen
-from rtecl.accel import STRUCTURES, BuildParams, build
+from rtecl.accel import STRUCTURES, BuildParams, build, two_level_name
 from rtecl.engine import EngineConfig
 from rtecl.engine.frame import run_frame
 from rtecl.engine.machine import Engine
@@ -81,9 +81,10 @@ def test_gltf_instances(rt, tmp_path, accel):
     _compare(rt, sc, raygen.random_rays(20_000, lo - 1, hi + 1, np.random.default_rng(2)), accel, indexed)
 
 
-@pytest.mark.parametrize("accel", ["bkd2", "nbvh2", "cbvh2"])
-def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest, accel):
-    img = build(forest, accel)
+@pytest.mark.parametrize("vertex_layout", ["copies", "indexed"])
+@pytest.mark.parametrize("accel", [two_level_name(s) for s in STRUCTURES])
+def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest, accel, vertex_layout):
+    img = build(forest, accel, BuildParams(vertex_layout=vertex_layout))
     lo, hi = forest.bounds
     rays = raygen.random_rays(4000, lo, hi, np.random.default_rng(3))
     sh = RayList(rays, np.zeros(len(rays), bool))
@@ -93,11 +94,13 @@ def test_engine_equals_functional_and_fetches_matrix_rows(rt, forest, accel):
         np.testing.assert_array_equal(sh.results["hit"][f], getattr(ref, f))
     c = frame.counters
     assert c["instance_passes"] > 0
-    # Every geometry pass, triangle or instance, makes three 16 B requests to the vertex cache.
-    assert c["l1_vertex_access"] == 3 * c["geom_passes"]
+    # Every geometry pass, triangle or instance, makes three 16 B requests to the vertex cache;
+    # an indexed triangle one more, for its index record.
+    triangles = c["geom_passes"] - c["instance_passes"]
+    assert c["l1_vertex_access"] == 3 * c["geom_passes"] + (triangles if vertex_layout == "indexed" else 0)
 
 
-@pytest.mark.parametrize("accel", ["bkd2", "nbvh2", "cbvh2"])
+@pytest.mark.parametrize("accel", [two_level_name(s) for s in STRUCTURES])
 def test_engine_with_treelets_on_two_levels(rt, forest, accel):
     img = build(forest, accel)
     lo, hi = forest.bounds

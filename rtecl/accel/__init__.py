@@ -26,6 +26,12 @@ def two_level_name(name: str) -> str:
     return name + TWO_LEVEL_SUFFIX
 
 
+def accel_name(image: AccelImage) -> str:
+    """The ``ACCELS`` name of a built image: its layout, with the two-level suffix if it is one."""
+    name = image.layout.name.lower()
+    return two_level_name(name) if image.params.get("two_level") else name
+
+
 def _builder(build_with, structure):
     """``build_with`` (the flat or the two-level builder) for one structure."""
     def builder(scene, params=None, *, on_level=None):
@@ -40,7 +46,8 @@ ACCELS = {
     **{two_level_name(n): _builder(build_two_level, s) for n, s in STRUCTURES.items()},
 }
 
-__all__ = ["ACCELS", "STRUCTURES", "AccelImage", "BuildParams", "BuildStats", "build", "structure_of"]
+__all__ = ["ACCELS", "STRUCTURES", "AccelImage", "BuildParams", "BuildStats", "accel_name", "build",
+           "structure_of"]
 
 
 def structure_of(accel: str):

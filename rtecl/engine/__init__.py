@@ -10,6 +10,7 @@ import dataclasses
 
 import numpy as np
 
+from rtecl.accel import accel_name
 from rtecl.engine.config import EngineConfig
 from rtecl.engine.frame import FrameResult, run_frame
 from rtecl.engine.machine import Engine
@@ -37,8 +38,8 @@ def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "
     engine = Engine(image, rt, config)
     frame = run_frame(engine, sh, batch=batch, progress=progress)
     rec = {
-        "scene": scene.name, "triangles": scene.triangle_count, "accel": image.layout.name.lower(),
-        "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
+        "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
+        "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
         "height": camera.height, "spp": ao.spp, "seed": ao.seed, "device": rt.name,
     }
     if engine.treelets is not None:

@@ -24,7 +24,7 @@ CROSSINGS = ("stop", "defer")
 _MINIMUM = {
     "threads": (1, "thread"), "stack_entries": (1, "stack entry"), "trav_latency": (1, "cycle"),
     "geom_latency": (1, "cycle"), "trav_planes_per_cycle": (0, "plane tests"),
-    "geom_cycles_per_ray": (1, "cycle"), "l2_latency": (0, "cycles"), "mem_latency": (0, "cycles"),
+    "geom_cycles_per_ray": (1, "cycle"), "geom_index_cycles": (0, "cycles"), "l2_latency": (0, "cycles"), "mem_latency": (0, "cycles"),
     "io_latency": (0, "cycles"), "launch_cycles": (1, "cycle"), "queue_capacity": (1, "ray record"),
     "staging_records": (1, "ray record"), "treelet_kb": (0, "kB"), "ray_stack_entries": (1, "entry"),
     "units": (1, "unit"), "io_cycles_per_thread": (1, "cycle"), "mem_channels": (1, "channel"),
@@ -70,10 +70,15 @@ class EngineConfig:
                                         "traversal unit's issue slot one cycle (SPEC §1.2); P > 0: the "
                                         "area-aware variant, P ray-plane tests per cycle, so a node of "
                                         "N plane tests holds it ceil(N / P) cycles (B-KD node 4, node "
-                                        "BVH 6, child BVH 12: with P = 4, 1, 2 and 3 cycles)")
+                                        "BVH 6, child BVH 12, 4-wide BVH 24, 8-wide BVH 48: with P = "
+                                        "4, 1, 2, 3, 6 and 12 cycles)")
     geom_latency: int = _field(36, "cycles", "geometry unit latency (spec: 36)")
     geom_cycles_per_ray: int = _field(2, "cycles", "pipeline stages a ray occupies in the geometry "
                                       "unit, so a 4-ray thread takes 8 cycles (spec: 2)")
+    geom_index_cycles: int = _field(1, "cycles", "vertex layout indexed: the cycles a triangle "
+                                    "holds the geometry unit to issue the dependent fetch of its "
+                                    "three vertices after its index record (rtecl's choice: one "
+                                    "issue cycle, as for any request; SPEC has no indexed layout)")
     geom_skip_masked: bool = _field(False, "flag", "masked rays (empty interval) skip their stages, "
                                     "so a thread takes 2 cycles per active ray (spec: a thread "
                                     "takes 8 cycles, so off)")

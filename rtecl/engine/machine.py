@@ -30,8 +30,10 @@ class EngineStackOverflow(RteclError):
 
 
 #: Ray-plane tests of one node test (SPEC §2): a B-KD node bounds two children along one axis
-#: (4 planes), a node-BVH node tests its own box (6), a child-BVH node both children's (12).
-PLANE_TESTS = {L.Layout.BKD: 4, L.Layout.NBVH: 6, L.Layout.CBVH: 12}
+#: (4 planes, also in its 16 B form), a node-BVH node tests its own box (6), a child-BVH node
+#: both children's (12), a 4-wide node four boxes (24), an 8-wide one eight (48).
+PLANE_TESTS = {L.Layout.BKD: 4, L.Layout.NBVH: 6, L.Layout.CBVH: 12, L.Layout.BKD16: 4,
+               L.Layout.BVH4: 24, L.Layout.CWBVH: 48}
 
 #: Queue records the treelet pool starts with; it doubles whenever the kernel runs short.
 POOL_START = 16384
@@ -262,7 +264,8 @@ class Engine:
     def _defines(self, trace: bool) -> tuple:
         cfg = self.config
         d = {
-            "ACCEL": int(self.image.layout), "THREADS": cfg.threads,
+            "ACCEL": int(self.image.layout), "VERTEX_LAYOUT": int(self.image.vertex_layout),
+            "GEOM_INDEX_CYCLES": cfg.geom_index_cycles, "THREADS": cfg.threads,
             "STACK_ENTRIES": cfg.stack_entries, "STACK_CAP": self.stack_cap,
             "STACK_SPILL": int(cfg.stack_spill), "TRAV_LAT": cfg.trav_latency,
             "GEOM_LAT": cfg.geom_latency, "GEOM_CYCLES": cfg.geom_cycles_per_ray * R.PACKET,
