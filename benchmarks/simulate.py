@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import time
 
 from rtecl.accel import build
@@ -96,6 +97,9 @@ def capacity_sweep(sc, img, rt, cam, ao):
                   f"{r['rays_in_flight_mean']:>15,.0f} {r['throughput_mrays']:>8.1f}", flush=True)
 
 
+SIMULATOR_COUNTS = re.compile(r"launches$|shade_stops_")
+
+
 def launch_check(sc, img, rt, cam, ao, by):
     print("\nlaunch length 10x shorter (20,000 instead of 200,000 cycles), treelets on:")
     for shader, l2 in CONFIGS[::3]:
@@ -103,10 +107,12 @@ def launch_check(sc, img, rt, cam, ao, by):
         rec = simulate(sc, img, rt, cam, ao, EngineConfig(l2=l2, treelets=True, launch_cycles=20_000),
                        shader=shader).record
         a, b = dict(base["counters"]), dict(rec["counters"])
-        la, lb = a.pop("launches"), b.pop("launches")
-        diff = sorted(k for k in a if a[k] != b[k])
+        la, lb = a["launches"], b["launches"]
+        # The simulator's own launches and its stops for shading (by cause) follow the launch
+        # length by construction; every count of the machine must not.
+        diff = sorted(k for k in a if a[k] != b[k] and not SIMULATOR_COUNTS.match(k))
         print(f"  {shader} L2 {'on' if l2 else 'off'}: {la} -> {lb} launches; "
-              + ("every counter equal" if not diff else f"counters differ: {', '.join(diff)}"))
+              + ("every machine counter equal" if not diff else f"counters differ: {', '.join(diff)}"))
 
 
 #: Issue 8's gates: simulated rays per host second for Conference tail L2 on without treelets,
