@@ -134,13 +134,17 @@ class Engine:
         self.image, self.treelets = image, treelets if cfg.treelets else None
         self.two_level = len(image.instances) > 0
         depth = int(image.header["max_depth"])
+        # The most entries a traversal stack can hold: every inner node on the deepest path
+        # pushes all its children but the one it goes on with (one for binary trees, up to 7
+        # for an 8-wide one).
+        deepest = depth * (L.MAX_CHILDREN[image.layout] - 1)
         self.defer = cfg.treelets and cfg.treelet_crossing == "defer"
-        # A stopping ray's record holds at most its whole traversal stack (one entry per level)
-        # and its next node; a deferring ray's own stack is the configured size.
-        self.record_stack = (cfg.ray_stack_entries if self.defer else depth + 2) if cfg.treelets else 1
-        # With spilling the stack buffer holds the deepest path; the first stack_entries are on
+        # A stopping ray's record holds at most its whole traversal stack and its next node; a
+        # deferring ray's own stack is the configured size.
+        self.record_stack = (cfg.ray_stack_entries if self.defer else deepest + 2) if cfg.treelets else 1
+        # With spilling the stack buffer holds the deepest stack; the first stack_entries are on
         # chip, the rest is memory traffic.
-        self.stack_cap = max(cfg.stack_entries, depth + 1) if cfg.stack_spill else cfg.stack_entries
+        self.stack_cap = max(cfg.stack_entries, deepest + 1) if cfg.stack_spill else cfg.stack_entries
         self.ring_slots = cfg.queue_capacity + cfg.staging_records
         self.units = cfg.units
         self.res_cap = RESULT_BUFFER + R.PACKET * cfg.threads * cfg.units
