@@ -9,6 +9,9 @@ Studies (``STUDIES``), per scene:
 - ``units``, SPEC §7: tail shaders on the B-KD tree with 1, 2, 4, 8, 16 units x L2 off, 1 MB,
   4 MB x treelets off, or on with each scheduler x unlimited memory bandwidth and a GPU memory of
   the design's era (``ERA_MEMORY``): 120 runs.
+- ``formats``, issue 10's node and vertex formats: tail shaders with L2 (off, on) x treelets (off,
+  on) on every structure of ``FORMAT_ACCELS`` with each vertex layout (``copies``, ``indexed``):
+  48 runs.
 
 Every run appends its ``rtecl simulate`` record to ``results.jsonl`` with a key (the scene's
 content hash and everything else the run depends on, ``run_inputs``) and the model version
@@ -34,7 +37,8 @@ from rtecl.errors import InputError, RteclError
 from rtecl.versioning import model_version
 
 #: Scenes of each study when none are given (the design's optional ones when a user has them).
-DEFAULT_SCENES = {"design": ("conference", "sponza", "sibenik", "foliage"), "units": ("conference", "foliage")}
+DEFAULT_SCENES = {"design": ("conference", "sponza", "sibenik", "foliage"), "units": ("conference", "foliage"),
+                  "formats": ("conference", "sponza", "foliage")}
 OPTIONAL_SCENES = ("fairyforest", "kitchen")
 
 #: Quick mode: every run at this resolution (a smoke test of the whole campaign).
@@ -51,16 +55,32 @@ ERA_MEMORY = {"mem_gbs": 177.4, "mem_channels": 6}
 UNIT_COUNTS = (1, 2, 4, 8, 16)
 L2_SIZES_KB = (0, 1024, 4096)  # 0: no L2
 
+#: The formats study's structures: the binary trees with 32 B and 16 B B-KD nodes, the node and
+#: child BVHs, the 4-wide and the compressed 8-wide BVH (in table order).
+FORMAT_ACCELS = ("bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh")
+
+#: The vertex layout every study but the formats one uses (BuildParams' default): a run with it
+#: keeps the label and key it had before runs named their vertex layout.
+DEFAULT_VERTEX_LAYOUT = "copies"
+
 
 @dataclasses.dataclass(frozen=True)
 class Run:
-    """One configuration of a study on one scene: a structure, a shader model and the
-    EngineConfig fields it sets (name, value pairs)."""
+    """One configuration of a study on one scene: a structure, a shader model, the
+    EngineConfig fields it sets (name, value pairs) and the structure's vertex layout."""
 
     scene: str
     accel: str
     shader: str
     options: tuple = ()
+    vertex_layout: str = DEFAULT_VERTEX_LAYOUT
+
+    @property
+    def build_params(self):
+        """The BuildParams of the run's structure (the builders' defaults but the vertex layout)."""
+        from rtecl.accel import BuildParams
+
+        return BuildParams(vertex_layout=self.vertex_layout)
 
     @property
     def config(self):
@@ -72,7 +92,10 @@ class Run:
     def label(self) -> str:
         """The run's name in tables and plots."""
         o = dict(self.options)
-        words = [self.accel, self.shader]
+        words = [self.accel]
+        if self.vertex_layout != DEFAULT_VERTEX_LAYOUT:  # so that other studies' labels stay as they were
+            words.append(f"{self.vertex_layout} vertices")
+        words.append(self.shader)
         if "units" in o:
             words.append(f"{o['units']} unit{'s' if o['units'] > 1 else ''}")
         if o.get("l2"):
@@ -113,7 +136,16 @@ def unit_runs(scene: str) -> list[Run]:
     return out
 
 
-STUDIES = {"design": design_runs, "units": unit_runs}
+def formats_runs(scene: str) -> list[Run]:
+    """The formats study's 48 runs of one scene, in table order: per structure and vertex
+    layout, treelets off and on, L2 off and on."""
+    from rtecl.accel.params import VERTEX_LAYOUTS
+
+    return [Run(scene, accel, "tail", (("l2", l2), ("treelets", tl)), vertex_layout=layout)
+            for accel in FORMAT_ACCELS for layout in VERTEX_LAYOUTS for tl in (False, True) for l2 in (False, True)]
+
+
+STUDIES = {"design": design_runs, "units": unit_runs, "formats": formats_runs}
 
 
 def run_inputs(run: Run, scene_hash: str, camera, ao, build_params, config: dict) -> dict:
@@ -152,17 +184,16 @@ class Task:
 
 def plan(run: Run, scene, quick: bool, spp: int, device: str | None) -> Task:
     """The task of ``run`` on the loaded ``scene``."""
-    from rtecl.accel import BuildParams
     from rtecl.host.ao import AOParams
 
-    inputs = run_inputs(run, scene.digest(), _camera(scene, quick), AOParams(spp=spp), BuildParams(),
+    inputs = run_inputs(run, scene.digest(), _camera(scene, quick), AOParams(spp=spp), run.build_params,
                         run.config.as_dict())
     return Task(run, quick, spp, device, run_key(inputs))
 
 
 def execute(task: Task) -> dict:
     """Simulate one task; its record."""
-    from rtecl.accel import BuildParams, build
+    from rtecl.accel import build
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
     from rtecl.engine import simulate
@@ -170,8 +201,11 @@ def execute(task: Task) -> dict:
 
     run = task.run
     sc = load_scene(run.scene)
-    cam, cfg, ao, params = _camera(sc, task.quick), run.config, AOParams(spp=task.spp), BuildParams()
-    rec = simulate(sc, build(sc, run.accel, params), runtime(task.device), cam, ao, cfg, shader=run.shader).record
+    cam, cfg, ao, params = _camera(sc, task.quick), run.config, AOParams(spp=task.spp), run.build_params
+    image = build(sc, run.accel, params)
+    rec = simulate(sc, image, runtime(task.device), cam, ao, cfg, shader=run.shader).record
+    # The record names the vertex layout the image has (the formats study's tables group by it).
+    rec.setdefault("vertex_layout", image.vertex_layout.name.lower())
     key = run_key(run_inputs(run, sc.digest(), cam, ao, params, rec["config"]))
     if key != task.key:  # the scene file changed between planning and running
         raise InputError(f"scene {run.scene}: its content changed while the campaign ran")
@@ -312,9 +346,6 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
     ``CampaignFailed`` at the end if any run failed (they are recorded and retried on resume).
     """
     from rtecl.catalog import load_scene
-    from rtecl.plots import write_plots
-    from rtecl.tables import write_tables
-    from rtecl.units_report import write_unit_plots, write_unit_tables
 
     if study not in STUDIES:
         raise InputError(f"--study {study!r}: expected one of {', '.join(STUDIES)}")
@@ -370,12 +401,9 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
     # Tables and plots show this campaign's runs (the file may also hold other resolutions).
     records = [dict(r, stale=r.get("model_version") != current) for r in chosen.values() if r is not None]
     if records:
-        if study == "units":
-            write_unit_tables(records, out / "tables.md")
-            write_unit_plots(records, out)
-        else:
-            write_tables(records, out / "tables.md")
-            write_plots(records, out)
+        write_tables, write_plots = _writers(study)
+        write_tables(records, out / "tables.md")
+        write_plots(records, out)
         with open(out / "tables.md", "a") as f:
             f.write(notes(records, failed, current))
     echo(f"{len(tasks)} runs in {time.perf_counter() - start:.1f} s; wrote {results.path}, "
@@ -386,6 +414,22 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
         raise CampaignFailed(f"{len(failed)} of {len(tasks)} runs failed (recorded in {results.path}; "
                              f"run the same command again to retry them)")
     return records
+
+
+def _writers(study: str):
+    """(write_tables(records, path), write_plots(records, folder)) of ``study``'s report."""
+    if study == "units":
+        from rtecl.units_report import write_unit_plots, write_unit_tables
+
+        return write_unit_tables, write_unit_plots
+    if study == "formats":
+        from rtecl.formats_report import write_format_plots, write_format_tables
+
+        return write_format_tables, write_format_plots
+    from rtecl.plots import write_plots
+    from rtecl.tables import write_tables
+
+    return write_tables, write_plots
 
 
 def notes(records: list[dict], failed: list[dict], current: str) -> str:

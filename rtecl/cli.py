@@ -434,12 +434,14 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
 
 
 @cli.command()
-@click.option("--study", type=click.Choice(("design", "units")), default="design", show_default=True,
-              help="design: SPEC §6's study; units: several units and finite memory bandwidth (SPEC §7).")
+@click.option("--study", type=click.Choice(("design", "units", "formats")), default="design", show_default=True,
+              help="design: SPEC §6's study; units: several units and finite memory bandwidth (SPEC §7); "
+                   "formats: every node format with copied and indexed vertices (bytes per ray, hit rates, "
+                   "traffic, throughput).")
 @click.option("--scenes", default=None,
               help="Comma-separated scenes (default, design: conference, sponza, sibenik from "
                    "RTECL_SCENES, the built-in foliage, and fairyforest and kitchen when present; "
-                   "units: conference and foliage).")
+                   "units: conference and foliage; formats: conference, sponza and foliage).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default="reproduce", show_default=True,
               help="Folder for results.jsonl, tables.md and the plots.")
 @click.option("--jobs", type=click.IntRange(1), default=os.cpu_count() or 1, show_default="the number of cores",

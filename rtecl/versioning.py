@@ -21,7 +21,7 @@ import rtecl
 #: changing a simulated figure.
 PRESENTATION = frozenset({
     "rtecl/cli.py", "rtecl/campaign.py", "rtecl/tables.py", "rtecl/plots.py", "rtecl/units_report.py",
-    "rtecl/claims.py", "rtecl/published.py", "rtecl/versioning.py", "rtecl/errors.py",
+    "rtecl/formats_report.py", "rtecl/claims.py", "rtecl/published.py", "rtecl/versioning.py", "rtecl/errors.py",
 })
 
 
