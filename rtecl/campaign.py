@@ -202,10 +202,7 @@ def execute(task: Task) -> dict:
     run = task.run
     sc = load_scene(run.scene)
     cam, cfg, ao, params = _camera(sc, task.quick), run.config, AOParams(spp=task.spp), run.build_params
-    image = build(sc, run.accel, params)
-    rec = simulate(sc, image, runtime(task.device), cam, ao, cfg, shader=run.shader).record
-    # The record names the vertex layout the image has (the formats study's tables group by it).
-    rec.setdefault("vertex_layout", image.vertex_layout.name.lower())
+    rec = simulate(sc, build(sc, run.accel, params), runtime(task.device), cam, ao, cfg, shader=run.shader).record
     key = run_key(run_inputs(run, sc.digest(), cam, ao, params, rec["config"]))
     if key != task.key:  # the scene file changed between planning and running
         raise InputError(f"scene {run.scene}: its content changed while the campaign ran")

@@ -70,22 +70,25 @@ def test_a_copies_run_keeps_the_key_and_label_it_had_before_runs_named_a_layout(
 
 
 def test_quick_formats_campaign_tables_are_the_records_counters(capsys, tmp_path, monkeypatch):
-    # The structures the engine models so far, with copies (a slice: every run compiles its
-    # kernel configuration once).
-    keep = [r for r in formats_runs("x") if r.accel in ("bkd", "nbvh", "cbvh") and r.vertex_layout == "copies"]
+    # Half the study (the whole one takes about a minute here, most of it compiling each kernel
+    # configuration once): every structure and vertex layout, with L2 and treelets both off and
+    # both on.
+    keep = [r for r in formats_runs("x") if dict(r.options)["l2"] == dict(r.options)["treelets"]]
     monkeypatch.setitem(STUDIES, "formats", lambda scene: [dataclasses.replace(r, scene=scene) for r in keep])
     code, out, err = run(capsys, "reproduce", "--study", "formats", "--scenes", "foliage:0.02", "--quick",
                          "--spp", "2", "--jobs", "1", "--out", str(tmp_path))
     assert code == 0, err
     recs = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
-    assert len(recs) == 12 and all(r["status"] == "ok" and r["vertex_layout"] == "copies" for r in recs)
+    assert len(recs) == 24 and all(r["status"] == "ok" for r in recs)
+    # Each record says the layout its run asked for.
+    assert all(("indexed vertices" in r["label"]) == (r["vertex_layout"] == "indexed") for r in recs)
     md = (tmp_path / "tables.md").read_text()
     nodes = _table(md, "foliage", "node bytes per ray")
     vertices = _table(md, "foliage", "vertex bytes per ray")
     l2 = _table(md, "foliage", "L2 hit rate")
-    assert list(nodes) == ["bkd copies", "nbvh copies", "cbvh copies"]
+    assert list(nodes) == [f"{a} {v}" for a in STRUCTURES for v in LAYOUTS]
     for r in recs:
-        c, row, col = r["counters"], f"{r['accel']} copies", _setup(r["l2"], r["treelets"])
+        c, row, col = r["counters"], f"{r['accel']} {r['vertex_layout']}", _setup(r["l2"], r["treelets"])
         rays = c["rays_submitted"]  # every ray the shader stored finished once
         assert rays > 0
         # Printed to 0.1 B: within half of that of the counters' quotient.
