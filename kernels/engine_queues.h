@@ -183,7 +183,7 @@ ALWAYS_INLINE ulong record_transfer(const Machine *machine, uint slot, uint j0, 
     ulong done = now;
     if (header) done = memory_transfer(machine, POOL_BASE + slot * TREELET_RAY_BYTES, TREELET_RAY_BYTES, now);
     if (j1 > j0) {
-        const ulong r = memory_transfer(machine, POOL_STACK_BASE + (slot * RECORD_STACK + j0) * TREELET_ENTRY_BYTES,
+        const ulong r = memory_transfer(machine, POOL_STACK_BASE + slot * RECORD_STACK_STRIDE + j0 * TREELET_ENTRY_BYTES,
                                         (j1 - j0) * TREELET_ENTRY_BYTES, now);
         done = MAX(done, r);
     }

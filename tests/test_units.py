@@ -17,7 +17,7 @@ from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, counters, simulate
 from rtecl.engine import records as R
 from rtecl.engine.frame import run_frame
-from rtecl.engine.machine import LATENCY_BINS, Engine
+from rtecl.engine.machine import LATENCY_BINS, Engine, MemoryMap
 from rtecl.host.ao import AOParams
 from rtecl.host.scheduler import SCHEDULERS
 from rtecl.kernels import KERNEL_DIR
@@ -189,3 +189,18 @@ def test_channels_move_every_byte_the_counters_count(rt):
     assert len(rec["channel_bytes"]) == 6 and min(rec["channel_bytes"]) > 0
     assert sum(rec["channel_bytes"]) == rec["fill_bytes"] + rec["ray_bytes"]
     assert rec["dram_utilisation"] <= rec["dram_channel_utilisation_max"] <= 1.0
+
+
+def test_record_stacks_do_not_camp_on_one_channel():
+    # 32 stack entries of 12 B are 384 B, six 64 B interleave blocks: at that stride every
+    # record's first entries (the ones most rays use) would fall on the same one of six
+    # channels. The stride goes up to 7 blocks (448 B), coprime with 6, so consecutive records
+    # start on every channel in turn; with one channel (or five) 6 blocks stay.
+    sizes = R.counted_sizes()
+    assert sizes["treelet_entry"] == 12
+    six = MemoryMap(1 << 20, 16, 16, 4, sizes, record_stack=32, channels=6)
+    assert six.record_stack_stride == 448
+    first_blocks = [(six.pool_stack + slot * six.record_stack_stride) // 64 for slot in range(6)]
+    assert sorted(b % 6 for b in first_blocks) == list(range(6))
+    for channels in (1, 5):
+        assert MemoryMap(1 << 20, 16, 16, 4, sizes, record_stack=32, channels=channels).record_stack_stride == 384

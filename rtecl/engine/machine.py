@@ -10,6 +10,7 @@ stops, without advancing time, when it needs rays the host still holds).
 from __future__ import annotations
 
 import collections
+import math
 
 import numpy as np
 import pyopencl as cl
@@ -76,11 +77,17 @@ def check_units_fit(cfg: EngineConfig, rt: Runtime, stack_cap: int | None = None
 class MemoryMap:
     """Byte addresses of what crosses main memory, for the channels' interleaving: the image,
     then the input ring, its pointers, the results, the treelet queue pointers, the pool's
-    records and their stacks (records at their counted sizes; 32-bit, wrapping)."""
+    records and their stacks (records at their counted sizes; 32-bit, wrapping).
+
+    A record's stack entries start on a whole interleave block, at a stride of blocks coprime
+    with the channel count: most rays keep a few entries, so a stride that is a multiple of the
+    channels (32 entries of 12 B are 6 blocks of 64 B) would send every record's first entries
+    to one channel (partition camping), which a memory controller's address mapping avoids."""
 
     REGION_ALIGN = 1 << 20
 
-    def __init__(self, image_bytes: int, ring_slots: int, results: int, treelets: int, sizes: dict):
+    def __init__(self, image_bytes: int, ring_slots: int, results: int, treelets: int, sizes: dict,
+                 record_stack: int = 1, channels: int = 1):
         def region(start, nbytes):
             return start, L.align_up(start + nbytes, self.REGION_ALIGN)
 
@@ -90,11 +97,15 @@ class MemoryMap:
         self.queue_pointers, end = region(end, max(treelets, 1) * 2 * sizes["queue_pointer"])
         self.pool = end
         self.pool_stack = (end + (1 << 30)) % (1 << 32)
+        blocks = -(-record_stack * sizes["treelet_entry"] // MEM_INTERLEAVE)
+        while math.gcd(blocks, channels) != 1:
+            blocks += 1
+        self.record_stack_stride = blocks * MEM_INTERLEAVE
 
     def defines(self) -> dict[str, int]:
         return {"RING_BASE": self.ring, "RING_POINTERS": self.ring_pointers, "RESULTS_BASE": self.results,
                 "QUEUE_POINTERS": self.queue_pointers, "POOL_BASE": self.pool % (1 << 32),
-                "POOL_STACK_BASE": self.pool_stack}
+                "POOL_STACK_BASE": self.pool_stack, "RECORD_STACK_STRIDE": self.record_stack_stride}
 
 
 def node_cycles(layout: L.Layout, cfg: EngineConfig) -> int:
@@ -152,7 +163,8 @@ class Engine:
         n = self.treelets.count if self.treelets else 0
         self.tournament_leaves = 1 << max(0, (max(n, 1) - 1).bit_length())
         self.shade_eagerly = shade_eagerly
-        self.memory_map = MemoryMap(image.nbytes, self.ring_slots, self.res_cap, n, self.counted_sizes())
+        self.memory_map = MemoryMap(image.nbytes, self.ring_slots, self.res_cap, n, self.counted_sizes(),
+                                    self.record_stack, max(cfg.mem_channels, 1))
         check_units_fit(cfg, rt, self.stack_cap)
         # Every large buffer is sized before the kernel compiles, so a refusal costs nothing.
         rt.check_fits(self.ring_slots * R.QUEUE_RAY.itemsize,
