@@ -2,7 +2,8 @@
 count, at unlimited bandwidth and at a GPU memory of the design's era, for every scheduler; where
 scaling stops (the busiest part); and the simulator's speed per unit count.
 
-    python benchmarks/units.py [--scene conference] [--width 512] [--spp 16] [--l2-kb 1024] [--json F]
+    python benchmarks/units.py [--scene conference] [--width 512] [--spp 16] [--l2-kb 1024]
+                               [--memory both|unlimited|era] [--json F]
 
 Tail shaders, B-KD tree, treelets, the L2 on. The full sweep (L2 sizes, treelets off) is
 ``rtecl reproduce --study units``.
@@ -41,6 +42,8 @@ def main():
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--l2-kb", type=int, default=1024)
     ap.add_argument("--units", default=",".join(map(str, UNIT_COUNTS)))
+    ap.add_argument("--memory", choices=("both", "unlimited", "era"), default="both",
+                    help="unlimited bandwidth, the design era's memory (ERA_MEMORY), or both")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     rt = runtime(None)
@@ -51,7 +54,8 @@ def main():
     print(f"{sc.name}: {sc.triangle_count:,} triangles, {cam.width}x{cam.height}x{args.spp}, tail, "
           f"treelets, L2 {args.l2_kb} kB, on {rt.name}", flush=True)
     records = []
-    for memory in ({}, ERA_MEMORY):
+    memories = {"both": ({}, ERA_MEMORY), "unlimited": ({},), "era": (ERA_MEMORY,)}[args.memory]
+    for memory in memories:
         label = f"{memory['mem_gbs']:g} GB/s over {memory['mem_channels']} channels" if memory else "unlimited bandwidth"
         for scheduler in SCHEDULERS:
             print(f"\n{label}, {scheduler}")
