@@ -20,11 +20,8 @@ from rtecl.camera import camera_for
 from rtecl.catalog import find_scene_file, load_scene
 from rtecl.device import all_devices, runtime
 from rtecl.engine import EngineConfig, simulate
+from rtecl.engine.frame import machine_counters
 from rtecl.host.ao import AOParams
-
-#: Counters that depend on when the host shades, not on the machine (frame.run_frame).
-HOST_SIDE = ("launches",)
-
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -56,7 +53,7 @@ def main() -> int:
         simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfg)  # compile
         compile_s = time.perf_counter() - t
         rec = simulate(sc, img, rt, cam, AOParams(spp=args.spp), cfg, shader="tail").record
-        counters[rt.name] = {k: v for k, v in rec["counters"].items() if k not in HOST_SIDE and not k.startswith("shade_stops")}
+        counters[rt.name] = machine_counters(rec["counters"])
         rows.append((rt.name, rec["throughput_mrays"], rec["l1_hit_nodes"], rec["l2_hit_nodes"], rec["host_s"],
                      rec["sim_rays_per_host_s"], compile_s))
     print(f"\n{'device':44} {'Mrays/s':>8} {'L1 node %':>9} {'L2 node %':>9} {'host s':>7} {'sim rays/host s':>15} {'compile s':>9}")

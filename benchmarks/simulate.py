@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import re
 import time
 
 from rtecl.accel import build
@@ -32,6 +31,7 @@ from rtecl.catalog import find_scene_file, load_scene
 from rtecl.claims import CONFIGS, check
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
+from rtecl.engine.frame import machine_counters
 from rtecl.host.ao import AOParams
 from rtecl.published import CONFERENCE
 
@@ -97,20 +97,15 @@ def capacity_sweep(sc, img, rt, cam, ao):
                   f"{r['rays_in_flight_mean']:>15,.0f} {r['throughput_mrays']:>8.1f}", flush=True)
 
 
-SIMULATOR_COUNTS = re.compile(r"launches$|shade_stops_")
-
-
 def launch_check(sc, img, rt, cam, ao, by):
     print("\nlaunch length 10x shorter (20,000 instead of 200,000 cycles), treelets on:")
     for shader, l2 in CONFIGS[::3]:
         base = by[(shader, l2, True)]
         rec = simulate(sc, img, rt, cam, ao, EngineConfig(l2=l2, treelets=True, launch_cycles=20_000),
                        shader=shader).record
-        a, b = dict(base["counters"]), dict(rec["counters"])
-        la, lb = a["launches"], b["launches"]
-        # The simulator's own launches and its stops for shading (by cause) follow the launch
-        # length by construction; every count of the machine must not.
-        diff = sorted(k for k in a if a[k] != b[k] and not SIMULATOR_COUNTS.match(k))
+        la, lb = base["counters"]["launches"], rec["counters"]["launches"]
+        a, b = machine_counters(base["counters"]), machine_counters(rec["counters"])
+        diff = sorted(k for k in a if a[k] != b[k])
         print(f"  {shader} L2 {'on' if l2 else 'off'}: {la} -> {lb} launches; "
               + ("every machine counter equal" if not diff else f"counters differ: {', '.join(diff)}"))
 

@@ -3,6 +3,8 @@
 #define RTECL_BKD_H
 #include "bkd_step.h"
 
+typedef BkdNode AccelNode;
+
 ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {

@@ -5,6 +5,8 @@
 #define RTECL_BKD16_H
 #include "bkd_step.h"
 
+typedef Bkd16Node AccelNode;
+
 ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {

@@ -6,6 +6,8 @@
 #define ACCEL_MAX_CHILDREN 4
 #include "wide.h"
 
+typedef Bvh4Node AccelNode;
+
 ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {

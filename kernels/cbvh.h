@@ -6,6 +6,8 @@
 
 #define ACCEL_MAX_CHILDREN 2
 
+typedef CbvhNode AccelNode;
+
 /* Child boxes are tested below the root, so the root's own box (the scene's) is tested here. */
 ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])

@@ -8,6 +8,8 @@
 #define ACCEL_MAX_CHILDREN 8
 #include "wide.h"
 
+typedef CwbvhNode AccelNode;
+
 /* Child slot c's ref: an inner node (child_base + the inner children below c), the leaf's
  * triangles or its instance (tri_base + the meta byte's offset). */
 ALWAYS_INLINE uint cwbvh_child_ref(__global const CwbvhNode *n, int c)

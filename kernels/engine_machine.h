@@ -10,20 +10,6 @@
 #include "engine_layouts.h"
 #include "accel.h"
 #include "vertices.h"
-/* The node record of the structure: one fetch delivers it whole, over as many lines as it spans. */
-#if ACCEL == 1
-typedef BkdNode Node;
-#elif ACCEL == 2
-typedef NbvhNode Node;
-#elif ACCEL == 3
-typedef CbvhNode Node;
-#elif ACCEL == 4
-typedef Bkd16Node Node;
-#elif ACCEL == 5
-typedef Bvh4Node Node;
-#else
-typedef CwbvhNode Node;
-#endif
 
 #define NEVER ((ulong)-1)
 #define NO_SLOT 0xFFFFFFFFu

@@ -16,14 +16,14 @@
 /* Fetch a node through the L1 node cache, every line it spans; the cycle all are there. */
 ALWAYS_INLINE ulong fetch_node(const Machine *machine, const Unit *unit, EngineState *state, uint ref, ulong now)
 {
-    const uint addr = image_header(machine->image)->node_offset + REF_INDEX(ref) * (uint)sizeof(Node);
+    const uint addr = image_header(machine->image)->node_offset + REF_INDEX(ref) * (uint)sizeof(AccelNode);
     ulong ready = now;
-    for (uint line = addr >> L1N_SHIFT; line <= (addr + (uint)sizeof(Node) - 1u) >> L1N_SHIFT; ++line) {
+    for (uint line = addr >> L1N_SHIFT; line <= (addr + (uint)sizeof(AccelNode) - 1u) >> L1N_SHIFT; ++line) {
         const ulong r = l1_request(machine, unit, state, L1_NODE, line << L1N_SHIFT, now);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
     COUNT(unit, NODE_FETCHES)++;
-    COUNT(unit, L1_NODE_BYTES) += sizeof(Node);
+    COUNT(unit, L1_NODE_BYTES) += sizeof(AccelNode);
     return ready;
 }
 

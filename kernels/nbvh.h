@@ -7,6 +7,8 @@
 
 #define ACCEL_MAX_CHILDREN 2
 
+typedef NbvhNode AccelNode;
+
 /* The root node tests its own box, so rays start with their own [tmin, tmax]. */
 ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])

@@ -4,6 +4,7 @@
  * with its own [near, far] interval; a ray is inactive where near > far. Each structure's header
  * (bkd.h, bkd16.h, nbvh.h, cbvh.h, bvh4.h, cwbvh.h; accel.h picks one by ACCEL) provides
  *   ACCEL_MAX_CHILDREN                                children of an inner node (2: binary),
+ *   AccelNode                                         its node record (one fetch in the engine),
  *   uint accel_root(image, p[], near[], far[])        the root ref, rays clipped to the scene,
  *   int  accel_step(image, p[], &ref, near[], far[], pushed[])  one inner node: returns how
  *        many children some ray enters (0: pop the stack); *ref, near, far become the first to

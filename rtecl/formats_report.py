@@ -12,14 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from rtecl.accel.params import VERTEX_LAYOUTS
 from rtecl.campaign import DEFAULT_VERTEX_LAYOUT, FORMAT_ACCELS
 from rtecl.plots import colours
 
 #: The study's machine setups, (L2, treelets), in column order.
 SETUPS = ((False, False), (True, False), (False, True), (True, True))
-
-#: Where the rows of a structure's vertex layouts go.
-LAYOUT_ORDER = ("copies", "indexed")
 
 
 def setup_name(setup: tuple[bool, bool]) -> str:
@@ -68,7 +66,7 @@ def _rank(name: str, order: tuple) -> tuple:
 def _order(key: tuple[str, str]) -> tuple:
     """Where a (structure, vertex layout) row goes: the study's order, unknown names last."""
     accel, layout = key
-    return _rank(accel, FORMAT_ACCELS), _rank(layout, LAYOUT_ORDER)
+    return _rank(accel, FORMAT_ACCELS), _rank(layout, VERTEX_LAYOUTS)
 
 
 def by_scene(records: list[dict]) -> dict:
@@ -136,7 +134,7 @@ def write_format_tables(records: list[dict], path: Path) -> None:
 def _series(rows: dict) -> list[tuple[tuple[bool, bool], str]]:
     """The bars of a scene's groups: (setup, vertex layout) pairs that ran, setups in column
     order, each setup's layouts side by side."""
-    layouts = sorted({layout for _, layout in rows}, key=lambda v: _rank(v, LAYOUT_ORDER))
+    layouts = sorted({layout for _, layout in rows}, key=lambda v: _rank(v, VERTEX_LAYOUTS))
     return [(s, v) for s in SETUPS for v in layouts if any(a_v[1] == v and s in by for a_v, by in rows.items())]
 
 

@@ -11,7 +11,7 @@ from rtecl.engine import records as R
 from rtecl.accel import BuildParams, build
 from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, simulate
-from rtecl.engine.frame import ConservationError, run_frame
+from rtecl.engine.frame import ConservationError, machine_counters, run_frame
 from rtecl.engine.lru_reference import replay
 from rtecl.engine.machine import Engine, EngineStackOverflow
 from rtecl.host.ao import AOParams
@@ -256,8 +256,8 @@ def test_deterministic(rt):
 def _same_but_launches(a, b):
     """Launches of each and whether every other counter is equal; the stops for shading, like
     the launches, depend on when the host shades."""
-    a, b = ({k: v for k, v in r.record["counters"].items() if not k.startswith("shade_stops")} for r in (a, b))
-    return a.pop("launches"), b.pop("launches"), a == b
+    ca, cb = a.record["counters"], b.record["counters"]
+    return ca["launches"], cb["launches"], machine_counters(ca) == machine_counters(cb)
 
 
 @pytest.mark.parametrize("shader", ["tail", "continuation"])
@@ -380,8 +380,7 @@ def test_shading_eagerly_changes_nothing(rt, shader, in_flight, treelets):
         kwargs = {"in_flight": in_flight} if shader == "continuation" else {}
         sh = SHADERS[shader](sc, cam.rays(), AOParams(spp=4), **kwargs)
         frame = run_frame(Engine(img, rt, EngineConfig(treelets=treelets), shade_eagerly=eager), sh)
-        runs.append(({k: v for k, v in frame.counters.items() if k != "launches" and not k.startswith("shade_stops")},
-                     frame.counters["launches"], frame.image))
+        runs.append((machine_counters(frame.counters), frame.counters["launches"], frame.image))
     (lazy, n_lazy, image), (eager, n_eager, eager_image) = runs
     assert n_eager > n_lazy and lazy == eager
     np.testing.assert_array_equal(image, eager_image)

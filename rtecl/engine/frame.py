@@ -19,6 +19,17 @@ class ConservationError(RteclError):
     """Rays were lost or duplicated: the frame's statistics would be wrong."""
 
 
+#: Counts of the host's side of a frame (frame.run_frame): its launches and its stops for
+#: shading by cause. They follow when the host shades; no other count may.
+HOST_SIDE_PREFIXES = ("launches", "shade_stops_")
+
+
+def machine_counters(counts: dict) -> dict:
+    """``counts`` without the host-side counts: what neither the launch length, the batching
+    nor the device may change."""
+    return {k: v for k, v in counts.items() if not k.startswith(HOST_SIDE_PREFIXES)}
+
+
 def frame_host_bytes(pixels: int, spp: int, batch: int | None = None) -> int:
     """A lower bound on the host memory of a simulated AO frame: the camera's rays (built in
     float64, kept in float32: 96 B a pixel), the shader's primary hit and AO frame per pixel
