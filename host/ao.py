@@ -15,7 +15,7 @@ import numpy as np
 from rtecl.engine.records import SpawnWord
 from rtecl.errors import InputError
 
-from rtecl.host.sampling import cosine_hemisphere, uniform
+from rtecl.host.sampling import cosine_hemisphere, hemisphere_basis, keyed_uniform, lift, pixel_keys, uniform
 from rtecl.scene import Scene
 
 
@@ -72,6 +72,31 @@ def ao_sample_rays(origins: np.ndarray, normals: np.ndarray, owner: np.ndarray, 
     return rays
 
 
+def pixel_sample_rays(origins: np.ndarray, normals: np.ndarray, pixels: np.ndarray, params: AOParams,
+                      diagonal: float, chunk: int = 2048) -> np.ndarray:
+    """Every sample of every pixel in ``pixels`` (frames ``origins``, ``normals``), pixel by
+    pixel: float32 (P * spp, 8) rays, ray j * spp + k being ``ao_sample_rays`` of pixel j's
+    sample k, bit for bit. What depends on the pixel alone (its hash key, its tangent basis) is
+    worked out once per pixel, and the rest in chunks of pixels whose arrays stay in cache."""
+    spp = params.spp
+    rays = np.empty((len(pixels) * spp, 8), np.float32)
+    rays[:, 3] = 0.0
+    rays[:, 7] = params.length * diagonal
+    keys = pixel_keys(params.seed, pixels)
+    n = normals.astype(np.float64)
+    t, s = hemisphere_basis(n)
+    samples = np.arange(spp)
+    for c in range(0, len(pixels), chunk):
+        sl, out = slice(c, c + chunk), slice(c * spp, (c + chunk) * spp)
+        m = len(keys[sl])
+        u = keyed_uniform(np.repeat(keys[sl], spp), np.tile(samples, m), 2)
+        block = rays[out].reshape(m, spp, 8)
+        block[:, :, 0:3] = origins[sl, None, :]
+        for i, comp in enumerate(lift(t[sl], s[sl], n[sl], u[:, 0].reshape(m, spp), u[:, 1].reshape(m, spp))):
+            block[:, :, 4 + i] = comp
+    return rays
+
+
 def ao_rays(scene: Scene, primary: np.ndarray, t: np.ndarray, prim: np.ndarray,
             pixels: np.ndarray, params: AOParams) -> tuple[np.ndarray, np.ndarray]:
     """All AO rays of the primary hits in ``pixels`` (indices into ``primary``/``t``/``prim``).
@@ -80,13 +105,9 @@ def ao_rays(scene: Scene, primary: np.ndarray, t: np.ndarray, prim: np.ndarray,
     ray missed spawn none.
     """
     pixels = pixels[prim[pixels] >= 0]
-    spp = params.spp
     origins, normals = surface_frames(scene, primary, t, prim, pixels, params)
-    owner = np.repeat(pixels, spp)
-    sample = np.tile(np.arange(spp), len(pixels))
-    rays = ao_sample_rays(np.repeat(origins, spp, axis=0), np.repeat(normals, spp, axis=0),
-                          owner, sample, params, scene.diagonal)
-    return rays, owner
+    rays = pixel_sample_rays(origins, normals, pixels, params, scene.diagonal)
+    return rays, np.repeat(pixels, params.spp)
 
 
 def ao_image(occluded_counts: np.ndarray, primary_hit: np.ndarray, params: AOParams) -> np.ndarray:

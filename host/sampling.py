@@ -20,31 +20,55 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
     return x ^ (x >> np.uint64(31))
 
 
-def uniform(seed: int, pixel: np.ndarray, sample: np.ndarray, dims: int) -> np.ndarray:
-    """float64 in [0, 1) with 53 random bits, a pure function of (seed, pixel, sample, dim):
-    shape (N, dims), column d for dimension d."""
+def pixel_keys(seed: int, pixel: np.ndarray) -> np.ndarray:
+    """The part of ``uniform``'s hash that depends on (seed, pixel) only, per pixel."""
     with np.errstate(over="ignore"):
         key = _splitmix64(np.uint64(seed & 0xFFFFFFFFFFFFFFFF) * _GOLDEN)
-        key = _splitmix64(key ^ pixel.astype(np.uint64))
-        mixed = (key ^ (sample.astype(np.uint64) << np.uint64(8)))[:, None] ^ np.arange(dims, dtype=np.uint64)
+        return _splitmix64(key ^ pixel.astype(np.uint64))
+
+
+def keyed_uniform(keys: np.ndarray, sample: np.ndarray, dims: int) -> np.ndarray:
+    """``uniform`` of the pixels whose ``pixel_keys`` are ``keys`` (one per sample)."""
+    with np.errstate(over="ignore"):
+        mixed = (keys ^ (sample.astype(np.uint64) << np.uint64(8)))[:, None] ^ np.arange(dims, dtype=np.uint64)
         key = _splitmix64(mixed)
     return (key >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
-def cosine_hemisphere(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """Unit directions (float64, (N, 3)) with density cos(theta)/pi around unit ``normal``.
+def uniform(seed: int, pixel: np.ndarray, sample: np.ndarray, dims: int) -> np.ndarray:
+    """float64 in [0, 1) with 53 random bits, a pure function of (seed, pixel, sample, dim):
+    shape (N, dims), column d for dimension d."""
+    return keyed_uniform(pixel_keys(seed, pixel), sample, dims)
 
-    Malley's method: a uniform point on the disk lifted onto the hemisphere, in the orthonormal
-    basis of Duff et al. 2017 (no branch on the normal's direction except its z sign).
-    """
+
+def hemisphere_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents (float64, (N, 3)) completing unit ``normal`` to an orthonormal basis
+    (Duff et al. 2017: no branch on the normal's direction except its z sign)."""
     n = normal.astype(np.float64)
     sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
     a = -1.0 / (sign + n[:, 2])
     b = n[:, 0] * n[:, 1] * a
     t = np.stack([1 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
     s = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
+    return t, s
+
+
+def lift(t: np.ndarray, s: np.ndarray, n: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> list[np.ndarray]:
+    """Malley's method in the basis (t, s, n), (N, 3): a uniform point on the disk lifted onto
+    the hemisphere; the x, y, z components (float64) of unit directions with density
+    cos(theta)/pi around n. ``u1``, ``u2`` are (N,) or (N, k): k samples in each basis."""
     r = np.sqrt(u1)
     phi = 2 * np.pi * u2
     x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1 - u1))
-    d = t * x[:, None] + s * y[:, None] + n * z[:, None]
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    # Component by component, the basis broadcast over each basis's samples: the same
+    # arithmetic per element as on (N, 3) arrays, without their strided passes.
+    shape = (-1,) + (1,) * (u1.ndim - 1)
+    d = [t[:, i].reshape(shape) * x + s[:, i].reshape(shape) * y + n[:, i].reshape(shape) * z for i in range(3)]
+    length = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    return [c / length for c in d]
+
+
+def cosine_hemisphere(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Unit directions (float64, (N, 3)) with density cos(theta)/pi around unit ``normal``."""
+    n = normal.astype(np.float64)
+    return np.stack(lift(*hemisphere_basis(n), n, u1, u2), axis=1)

@@ -11,7 +11,8 @@ import numpy as np
 
 from rtecl import layouts as L
 from rtecl.engine import records as R
-from rtecl.host.ao import AOParams, ao_image, ao_sample_rays, surface_frames
+from rtecl.errors import RteclError
+from rtecl.host.ao import AOParams, ao_image, ao_sample_rays, pixel_sample_rays, surface_frames
 from rtecl.scene import Scene
 
 
@@ -39,21 +40,53 @@ class AOShader:
         # Each primary hit's AO frame (origin off the surface, normal), kept for its samples.
         self.origin = np.zeros((n, 3))
         self.normal = np.zeros((n, 3))
+        # The functional primary hits rays were prepared from (``prepare``).
+        self.ahead_t = np.full(n, np.inf, np.float32)
+        self.ahead_prim = np.full(n, -1, np.int32)
+        self.primary_done = np.zeros(n, bool)
 
     def begin(self, pixels: np.ndarray) -> np.ndarray:
         """The primary rays of a batch of pixels, as queue records."""
         return queue_records(self.primary[pixels], pixels.astype(np.uint32), any_hit=False,
                              spawn=self.spawn_primary)
 
-    def shade(self, results: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    #: Whether every ray this shader stores can be made before the results that spawn it come
+    #: back (``prepare``): what it stores for a result depends on that result only through its
+    #: ray's primary hit, which a functional trace gives ahead.
+    can_prepare = True
+
+    def prepare(self, pixels: np.ndarray, t: np.ndarray, prim: np.ndarray):
+        """The rays pixels of a batch will yet spawn, made ahead from their primary hits (``t``,
+        ``prim`` per pixel of ``pixels``, from the functional kernel, which the engine's hits
+        equal exactly): (parent ray ids, index in the records of each parent's first spawned
+        ray, QUEUE_RAY records). Pixels whose rays are all stored are left out; the links of
+        parents whose rays are stored already (a pixel under way) are the caller's to drop.
+        ``shade(results, ahead=True)`` checks the engine's primary hits against these."""
+        self.ahead_t[pixels], self.ahead_prim[pixels] = t, prim
+        hit_pix = pixels[(prim >= 0) & self._unfinished(pixels)]
+        origin, normal = surface_frames(self.scene, self.primary, self.ahead_t, self.ahead_prim, hit_pix,
+                                        self.params)
+        spp = self.params.spp
+        # Every sample of every such pixel, pixel by pixel: pixel j's sample k is record j*spp+k.
+        rays = pixel_sample_rays(origin, normal, hit_pix, self.params, self.scene.diagonal)
+        sample = np.tile(np.arange(spp), len(hit_pix))
+        ids = self.n_pixels + np.repeat(hit_pix, spp) * spp + sample
+        records = queue_records(rays, ids.astype(np.uint32), any_hit=True, spawn=self._ao_spawn(sample))
+        parents, first = self._prepared_links(hit_pix, np.arange(len(hit_pix), dtype=np.int64) * spp)
+        return parents, first.astype(np.uint32), records
+
+    def shade(self, results: np.ndarray, ahead: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Handle RESULT records; return the queue records of the rays they spawn and, per new
-        ray, the cycle its parent's result left the engine (when the shader stored it)."""
+        ray, the cycle its parent's result left the engine (when the shader stored it). With
+        ``ahead`` the rays were prepared (``prepare``): it only accounts for the results,
+        after checking the primary hits against the prepared ones, and returns none."""
         ids = results["id"].astype(np.int64)
         is_primary = ids < self.n_pixels
         prim_res = results[is_primary]
         pix = ids[is_primary]
         self.t[pix] = prim_res["hit"]["t"]
         self.prim[pix] = prim_res["hit"]["prim"]
+        self.primary_done[pix] = True
         cycle = results["cycle"].astype(np.int64)
         ao_ids = ids[~is_primary] - self.n_pixels
         owner, sample = ao_ids // self.params.spp, ao_ids % self.params.spp
@@ -61,6 +94,14 @@ class AOShader:
         # A hit subtracts the ray's weight from its pixel's ambient light; kept as a count so
         # that the value does not depend on the order results arrive in.
         np.add.at(self.occluded, owner[hit], 1)
+        if ahead:
+            differ = (self.t[pix] != self.ahead_t[pix]) | (self.prim[pix] != self.ahead_prim[pix])
+            if np.any(differ):
+                p = int(pix[differ][0])
+                raise RteclError(f"ray {p}: the engine's hit (t={self.t[p]}, prim={self.prim[p]}) differs "
+                                 f"from the functional kernel's (t={self.ahead_t[p]}, prim={self.ahead_prim[p]}) "
+                                 f"that its AO rays were prepared from")
+            return np.zeros(0, R.QUEUE_RAY), np.zeros(0, np.int64)
         hit_first = self.prim[pix] >= 0
         hit_pix = pix[hit_first]
         if len(hit_pix):
@@ -98,10 +139,22 @@ class TailShader(AOShader):
         # What a result makes the shader store: a primary hit its AO rays, an AO ray nothing.
         self.spawn_primary, self.spawn_ao = R.SpawnWord.make(params.spp, 0), R.SpawnWord.make(0, 0)
 
+    def _unfinished(self, pixels):
+        # Pixels whose primary result the shader has not seen: the rest spawned all they do.
+        return ~self.primary_done[pixels]
+
+    def _prepared_links(self, hit_pixels, block):
+        # A primary hit stores all its samples; an AO ray stores nothing.
+        return hit_pixels, block
+
     def _spawn(self, hit_pixels, hit_pos, ao_owner, ao_pos, cycle):
         spp = self.params.spp
-        return self._ao(np.repeat(hit_pixels, spp), np.tile(np.arange(spp), len(hit_pixels)),
-                        np.repeat(cycle[hit_pos], spp))
+        rays = pixel_sample_rays(self.origin[hit_pixels], self.normal[hit_pixels], hit_pixels, self.params,
+                                 self.scene.diagonal)
+        sample = np.tile(np.arange(spp), len(hit_pixels))
+        ids = self.n_pixels + np.repeat(hit_pixels, spp) * spp + sample
+        return (queue_records(rays, ids.astype(np.uint32), any_hit=True, spawn=self.spawn_ao),
+                np.repeat(cycle[hit_pos], spp))
 
 
 class ContinuationShader(AOShader):
@@ -119,6 +172,22 @@ class ContinuationShader(AOShader):
         # with more, which returns emit depends on their order: one at most.
         self.spawn_primary = R.SpawnWord.make(self.in_flight, 0)
         self.spawn_ao = R.SpawnWord.make(1, 1, bound=True) if self.in_flight > 1 else None
+
+    @property
+    def can_prepare(self) -> bool:
+        # With several rays in flight, which return emits a sample depends on their order.
+        return self.in_flight == 1
+
+    def _unfinished(self, pixels):
+        # Pixels with samples still to emit.
+        return ~self.primary_done[pixels] | (self.next_sample[pixels] < self.params.spp)
+
+    def _prepared_links(self, hit_pixels, block):
+        # A primary hit stores sample 0, and sample k's result sample k + 1.
+        spp = self.params.spp
+        k = np.arange(spp - 1)
+        ao_parents = (self.n_pixels + hit_pixels[:, None] * spp + k).ravel()
+        return np.concatenate([hit_pixels, ao_parents]), np.concatenate([block, (block[:, None] + k + 1).ravel()])
 
     def _ao_spawn(self, samples):
         if self.spawn_ao is not None:

@@ -136,7 +136,11 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineSt
         thread->since = now;
         wait_for(w, thread, i, WAIT_DONE);
     }
-    if (w->n_idle && !no_rays(machine, state) && regs->io_free <= now) {
+    /* Rays the shader stores for this cycle's results count as there: with none stored yet,
+     * the load below stops for them before anything else issues in this cycle. */
+    const Unseen unseen_now = input_queue_unseen(state);
+    const int waiting = unseen_now.coming || unseen_now.maybe;
+    if (w->n_idle && (waiting || !no_rays(machine, state)) && regs->io_free <= now) {
         const int i = tree_thread(tree_top(w->tree[WAIT_IDLE]));
         __global EngineThread *thread = threads + i;
 #if TREELETS
@@ -149,8 +153,6 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineSt
         /* A thread takes up to 4 rays: fewer than 4 in the input queue, and it would take rays
          * the shader has stored for results it has not seen (those of this cycle count).
          * SHADE_EAGERLY (a test of exactness) stops whenever such rays exist. */
-        const Unseen unseen_now = input_queue_unseen(state);
-        const int waiting = unseen_now.coming || unseen_now.maybe;
         if (t == SCHEDULE_SHADE || (waiting && (SHADE_EAGERLY || (from_input && input_queue_size(state) < 4u)))) {
             state->shade_cause = t == SCHEDULE_SHADE ? SHADE_DECISION : SHADE_LOAD;
             return ENGINE_STOP_SHADE;
@@ -205,10 +207,12 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global const uint *treelet_start, __global TreeletQueue *queues,
                          __global ulong *tournament, __global TreeletRay *pool,
                          __global TreeletEntry *pool_stack, __global TreeletEntry *lane_stacks,
-                         __global ulong *thread_trees, const ulong max_cycle)
+                         __global ulong *thread_trees, __global const uint *spawn_first,
+                         __global const QueueRay *prepared, const ulong max_cycle)
 {
     const Machine mach = {image, l2, channels, counters, unit_regs, trace, trace_count, trace_cap,
-                          ring, ring_loaded_at, results, treelet_start, queues, tournament, pool, pool_stack};
+                          ring, ring_loaded_at, results, treelet_start, queues, tournament, pool, pool_stack,
+                          spawn_first, prepared};
     const Machine *machine = &mach;
     Unit units[UNITS];
     Waiting waiting[UNITS];
@@ -233,6 +237,10 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     treelet_queue_changed(machine, &state, 0u);
 #endif
     NextEvents events[UNITS];
+    /* A launch that stopped in unit u resumes there: the units before it have run that cycle,
+     * as they would have had the launch gone on. */
+    const ulong resumed_at = now;
+    uint resume = state.resume_unit;
     for (;;) {
         const int queue_empty = no_rays(machine, &state);
         ulong next = NEVER;
@@ -267,11 +275,15 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
             regs->geom_free = MAX(regs->geom_free, until);
         }
         now = until;
+        if (now != resumed_at) resume = 0u;
         if (next >= max_cycle) { stop = ENGINE_STOP_LAUNCH; break; }
-        for (uint u = 0; u < UNITS && !stop; ++u)
+        uint u = resume;
+        resume = 0u;
+        for (; u < UNITS && !stop; ++u)
             stop = unit_cycle(machine, units + u, &state, waiting + u, events + u, now);
-        if (stop) break;
+        if (stop) { resume = u - 1u; break; }
     }
+    state.resume_unit = resume;
     state.now = now;
     state.stop = stop;
     *state_buffer = state;

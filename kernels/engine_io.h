@@ -72,20 +72,47 @@ ALWAYS_INLINE void load_from_input(const Machine *machine, const Unit *unit, Eng
 #endif
 }
 
+/* The shader stores, at `now`, the n rays the host prepared for ray `id`'s result
+ * (rtecl/engine/frame.py: shading ahead), as it would after reading the result: they join the
+ * input queue now, in the order of the results. Only while every earlier store has been made
+ * (none waits on the host, no result still owes rays) and the ring has room for them; else the
+ * host makes this store too, as for any result (0 returned). */
+ALWAYS_INLINE uint store_prepared(const Machine *machine, EngineState *state, uint id, uint n, ulong now)
+{
+    if (n == 0u || id >= state->prepared_ids) return 0u;
+    const uint first = machine->spawn_first[id];
+    if (first == LIST_END || state->host_waiting || state->spawn_exact || state->spawn_bound ||
+        state->ring_tail - state->ring_head + n > state->ring_slots)
+        return 0u;
+    for (uint j = 0; j < n; ++j) {
+        QueueRay q = machine->prepared[first + j];
+        q.cycle = now;
+        machine->ring[state->ring_tail++ % state->ring_slots] = q;
+    }
+    input_queue_admit(machine, state);
+#if TREELETS
+    treelet_queue_changed(machine, state, 0u);
+#endif
+    return SPAWN_STORED;
+}
+
 /* The IO unit writes lane k's result; the shader reads it (both cross memory). */
 ALWAYS_INLINE void write_result(const Machine *machine, const Unit *unit, EngineState *state,
                                 __global EngineThread *thread, uint k, ulong now)
 {
     const uint at = RESULTS_BASE + (state->res_count % RESULT_SLOTS) * RESULT_BYTES;
     const uint w = thread->spawn[k];
-    /* The spawn word goes with the result, so that the host knows which rays it will store. */
-    machine->results[state->res_count++] = (Result){thread->hit[k], thread->id[k], w, now};
     memory_transfer(machine, at, RESULT_BYTES + POINTER_BYTES, now);  /* the IO unit's store */
     memory_transfer(machine, at, RESULT_BYTES + POINTER_BYTES, now);  /* the shader's read */
     COUNT(unit, RAYS_FINISHED)++;
     COUNT(unit, RESULT_CYCLE_SUM) += now;
     const uint n = thread->hit[k].prim >= 0 ? SPAWN_ON_HIT(w) : SPAWN_ON_MISS(w);
-    if (SPAWN_IS_BOUND(w)) state->spawn_bound += n; else state->spawn_exact += n;
+    const uint stored = SPAWN_IS_BOUND(w) ? 0u : store_prepared(machine, state, thread->id[k], n, now);
+    if (!stored) {
+        if (SPAWN_IS_BOUND(w)) state->spawn_bound += n; else state->spawn_exact += n;
+    }
+    /* The spawn word goes with the result, so that the host knows which rays it will store. */
+    machine->results[state->res_count++] = (Result){thread->hit[k], thread->id[k], w | stored, now};
 }
 
 #if TREELETS

@@ -20,6 +20,7 @@ typedef StackEntry EngineStackEntry;                                            
 #define SPAWN_ON_HIT(w) ((w) & 0x7FFFu)
 #define SPAWN_ON_MISS(w) (((w) >> 15) & 0x7FFFu)
 #define SPAWN_IS_BOUND(w) (((w) >> 30) & 1u)
+#define SPAWN_STORED 0x80000000u  /* in a Result: the engine stored the rays, prepared ahead */
 typedef struct { Ray ray; uint id; uint flags; uint spawn; uint pad; ulong cycle; } QueueRay; /* 56 B */
 typedef struct { Hit hit; uint id; uint spawn; ulong cycle; } Result;                 /* 32 B */
 
@@ -47,7 +48,8 @@ typedef struct {
     uint host_waiting; uint spawn_exact; uint spawn_bound; uint stop;
     uint error_ray; uint shade_cause; uint active; uint n_treelets;
     uint pool_free; uint pool_used; uint pool_cap; uint queued;
-} EngineState;                                                                        /* 104 B */
+    uint prepared_ids; uint resume_unit;
+} EngineState;                                                                        /* 112 B */
 
 typedef struct { ulong trav_free; ulong geom_free; ulong io_free; uint active; uint pad; } UnitState; /* 32 B */
 typedef struct { ulong free_fp; ulong bytes; uint open_row; uint pad; } MemoryChannel; /* 24 B */

@@ -36,6 +36,11 @@ typedef struct {
     __global ulong *tournament;
     __global TreeletRay *pool;
     __global TreeletEntry *pool_stack;
+    /* Rays prepared ahead (rtecl/engine/machine.py Engine.prepare): for ray id i below
+     * prepared_ids, spawn_first[i] is the first of the prepared records its result makes the
+     * shader store (LIST_END: none prepared). */
+    __global const uint *spawn_first;
+    __global const QueueRay *prepared;
 } Machine;
 
 /* One unit: its registers, its counters, its caches and its threads. */

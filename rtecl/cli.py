@@ -361,6 +361,10 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @click.option("--mem-row-miss", type=click.IntRange(0), default=None, help="Open-row model: row miss cycles.")
 @click.option("--io-cycles-per-thread", type=click.IntRange(1), default=None,
               help="Cycles between two thread loads of an IO unit (default 1).")
+@click.option("--shading", type=click.Choice(("ahead", "online")), default="ahead", show_default=True,
+              help="The shader makes its rays ahead from the functional primary hits where it can, "
+                   "or as each result comes back (the same figures; ahead the engine does not stop "
+                   "for the host).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Write the record (figures, raw counters, config) as JSON.")
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
@@ -372,7 +376,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
              l2, l1_kb, l1_ways, l1_line, l2_kb, threads, mem_latency, l2_latency, clock_ghz, launch_cycles,
              stack_spill, treelets, treelet_kb, treelet_partition, treelet_charge, treelet_crossing,
              queue_capacity, trav_planes_per_cycle, units, scheduler, mem_channels, mem_gbs, mem_row_bytes,
-             mem_row_hit, mem_row_miss, io_cycles_per_thread, json_path, image_path, bins, leaf_size,
+             mem_row_hit, mem_row_miss, io_cycles_per_thread, shading, json_path, image_path, bins, leaf_size,
              cache_dir, two_level, vertex_layout, device):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
     import dataclasses
@@ -415,7 +419,8 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     check_frame(cam.width, cam.height, spp, batch)
     img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     ao = AOParams(spp=spp, length=ao_length, seed=seed)
-    result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True)
+    result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,
+                 shading=shading)
     rec = result.record
     click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {_accel_name(accel, two_level)}, "
                f"{vertex_layout} vertices, {shader}, L2 {'on' if cfg.l2 else 'off'}, "

@@ -298,13 +298,13 @@ def test_lost_rays_fail_loudly(rt, treelets):
     # An engine that loses ray 7's result: the frame must name it, not report figures.
     sc = BUILTIN_SCENES["tiny"]()
     eng = Engine(build(sc, "bkd"), rt, EngineConfig(treelets=treelets))
-    launch = eng.launch
+    finish = eng.finish
 
-    def lossy(cycles):
-        results, stop = launch(cycles)
+    def lossy():
+        results, stop = finish()
         return results[results["id"] != 7], stop
 
-    eng.launch = lossy
+    eng.finish = lossy
     with pytest.raises(ConservationError, match=r"10 rays submitted, 9 came back, 10 finished in the engine \(1 missing, first id 7; 0 returned twice\)"):
         run_frame(eng, RayList(random_rays(sc, 10, 5), np.zeros(10, bool)))
 
@@ -369,7 +369,8 @@ def test_shader_names():
 @pytest.mark.parametrize("treelets", [False, True])
 def test_shading_eagerly_changes_nothing(rt, shader, in_flight, treelets):
     # The engine stops for shading only where the rays the shader is still to store could
-    # change what happens (continuations with two rays in flight know only a bound on them).
+    # change what happens (continuations with two rays in flight know only a bound on them);
+    # the shader makes each ray when its result comes back (no rays prepared ahead).
     # Stopping at every load while any exist, and so shading in many more, smaller batches,
     # must change no counter.
     sc = BUILTIN_SCENES["room"](0.02)
@@ -379,7 +380,7 @@ def test_shading_eagerly_changes_nothing(rt, shader, in_flight, treelets):
     for eager in (False, True):
         kwargs = {"in_flight": in_flight} if shader == "continuation" else {}
         sh = SHADERS[shader](sc, cam.rays(), AOParams(spp=4), **kwargs)
-        frame = run_frame(Engine(img, rt, EngineConfig(treelets=treelets), shade_eagerly=eager), sh)
+        frame = run_frame(Engine(img, rt, EngineConfig(treelets=treelets), shade_eagerly=eager), sh, ahead=False)
         runs.append((machine_counters(frame.counters), frame.counters["launches"], frame.image))
     (lazy, n_lazy, image), (eager, n_eager, eager_image) = runs
     assert n_eager > n_lazy and lazy == eager

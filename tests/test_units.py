@@ -30,7 +30,10 @@ FIXTURE = Path(__file__).parent / "data" / "engine_counters_one_unit.json"
 def test_one_unit_is_the_engine_as_it_was(rt):
     # Every counter of one unit equals what the engine counted before it had units (recorded
     # from that engine on these frames: tests/data), without and with treelets and the L2, on a
-    # flat and a two-level image.
+    # flat and a two-level image. Continuation frames were re-recorded once since: an idle
+    # thread's load now takes a ray the shader stores in the same cycle even when the input
+    # queue was empty (before, the engine stopped for the host only at the next step, and
+    # where it stopped changed a few counters; with rays prepared ahead it never stops there).
     reference = json.loads(FIXTURE.read_text())
     for key, want in reference.items():
         scene, accel, shader, l2, treelets = key.split()

@@ -11,12 +11,16 @@ import dataclasses
 import numpy as np
 
 from rtecl.accel import accel_name
+from rtecl.errors import InputError
 from rtecl.engine.config import EngineConfig
 from rtecl.engine.frame import FrameResult, run_frame
 from rtecl.engine.machine import Engine
 from rtecl.engine.report import channel_figures, figures, latency_percentile, units_detail
 
-__all__ = ["Engine", "EngineConfig", "FrameResult", "SimulationRun", "simulate"]
+__all__ = ["Engine", "EngineConfig", "FrameResult", "SHADING", "SimulationRun", "simulate"]
+
+#: How the host's shader makes its rays (``simulate``); the figures are the same either way.
+SHADING = ("ahead", "online")
 
 
 @dataclasses.dataclass
@@ -29,14 +33,19 @@ class SimulationRun:
 
 
 def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "tail",
-             in_flight: int = 1, batch: int | None = None, progress: bool = False) -> SimulationRun:
-    """One AO frame of ``scene`` (structure ``image``) on the engine with ``config``."""
+             in_flight: int = 1, batch: int | None = None, progress: bool = False,
+             shading: str = "ahead") -> SimulationRun:
+    """One AO frame of ``scene`` (structure ``image``) on the engine with ``config``; ``shading``
+    "ahead" lets the shader prepare its rays where it can (rtecl.engine.ahead), "online" has it
+    make each when its parent's result comes back (the same figures)."""
+    if shading not in SHADING:
+        raise InputError(f"shading={shading!r}: expected one of {', '.join(SHADING)}")
     from rtecl.host.shaders import SHADERS
 
     kwargs = {"in_flight": in_flight} if shader == "continuation" else {}
     sh = SHADERS[shader](scene, camera.rays(), ao, **kwargs)
     engine = Engine(image, rt, config)
-    frame = run_frame(engine, sh, batch=batch, progress=progress)
+    frame = run_frame(engine, sh, batch=batch, progress=progress, ahead=shading == "ahead")
     rec = {
         "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
         "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
@@ -53,6 +62,7 @@ def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "
         rec["mem_latency_text"] = f"{rec['mem_latency_mean']:,.0f} / {rec['mem_latency_p99']:,.0f}"
     rec["units_detail"] = units_detail(frame.unit_counters, frame.cycles)
     rec["in_flight"] = sh.in_flight if shader == "continuation" else None
+    rec["shading"] = "ahead" if shading == "ahead" and sh.can_prepare else "online"
     rec["batch"] = batch
     rec["counters"] = frame.counters
     rec["config"] = config.as_dict()

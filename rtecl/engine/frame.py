@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from rtecl.engine import counters
 from rtecl.engine import records as R
+from rtecl.engine.ahead import ShadingAhead
 from rtecl.engine.machine import Engine
 from rtecl.errors import InputError, RteclError
 
@@ -19,9 +20,10 @@ class ConservationError(RteclError):
     """Rays were lost or duplicated: the frame's statistics would be wrong."""
 
 
-#: Counts of the host's side of a frame (frame.run_frame): its launches and its stops for
-#: shading by cause. They follow when the host shades; no other count may.
-HOST_SIDE_PREFIXES = ("launches", "shade_stops_")
+#: Counts of the host's side of a frame (frame.run_frame): its launches, its stops for shading
+#: by cause, and the prepared rays the engine stored itself (shading ahead). They follow when
+#: the host shades; no other count may.
+HOST_SIDE_PREFIXES = ("launches", "shade_stops_", "stored_ahead")
 
 
 def machine_counters(counts: dict) -> dict:
@@ -33,11 +35,12 @@ def machine_counters(counts: dict) -> dict:
 def frame_host_bytes(pixels: int, spp: int, batch: int | None = None) -> int:
     """A lower bound on the host memory of a simulated AO frame: the camera's rays (built in
     float64, kept in float32: 96 B a pixel), the shader's primary hit and AO frame per pixel
-    (64 B), the frame loop's submit cycle and return count per ray id (9 B), and one batch's AO
-    rays as queue records with their float32 rays and sample indices."""
+    (64 B), the frame loop's submit cycle and return count per ray id and the prepared rays'
+    links (13 B), and one batch's AO rays as queue records with their float32 rays and sample
+    indices, once as the shader makes them and once prepared ahead."""
     ids = pixels * (1 + spp)
     batch = min(batch or pixels, pixels)
-    return pixels * (96 + 64) + ids * 9 + batch * spp * (R.QUEUE_RAY.itemsize + 32 + 16)
+    return pixels * (96 + 64) + ids * 13 + batch * spp * (2 * R.QUEUE_RAY.itemsize + 32 + 16)
 
 
 def check_frame(width: int, height: int, spp: int, batch: int | None = None) -> None:
@@ -67,17 +70,22 @@ class FrameResult:
     channel_bytes: np.ndarray  # bytes each memory channel moved (where channels are modelled)
 
 
-def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool = False) -> FrameResult:
+def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool = False,
+              ahead: bool = True) -> FrameResult:
     """Trace a whole frame: primary rays of each batch of pixels, then whatever the shader
     emits, until no queue holds a ray and the engine is idle.
 
     The shader handles a result at the cycle it left the engine: the rays it emits are stored
     then (or, while the input queue is full, when room frees), and the engine stops wherever a
     decision could depend on them, so their timing does not depend on when the host shades.
-    Every id the shader submitted must come back exactly once. The counters are this frame's
-    (the engine's caches stay warm across frames).
+    With ``ahead`` (where the shader ``can_prepare``), at the first stop for shading of a batch
+    the shader makes the batch's rays still to come, from its primary hits as the functional
+    kernel finds them (rtecl.engine.ahead), and the engine stores each at its parent's result
+    cycle itself: the same stores at the same cycles, without stopping for the host. Every id the shader submitted
+    must come back exactly once. The counters are this frame's (the engine's caches stay warm
+    across frames).
     """
-    start = time.perf_counter()
+    began = time.perf_counter()
     # An engine may run several frames: report this one's counts.
     before_rows, before_hist, before_channels = engine.counter_rows(), engine.latency_histogram(), engine.channel_bytes()
     before_launches, before_stops = engine.launches, engine.shade_stops.copy()
@@ -86,43 +94,79 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
     cycles = engine.config.launch_cycles
     submitted_at = np.full(shader.id_count, -1, np.int64)
     returned = np.zeros(shader.id_count, np.uint8)
-    submitted = 0
+    submitted = stored_ahead = 0
+    ahead = ShadingAhead(engine, shader) if ahead and getattr(shader, "can_prepare", False) else None
 
-    def submit(records, cycles):
+    def submit(records, cycles, by_engine=False):
+        """Count rays stored at ``cycles``; hand them to the engine unless it stored them."""
         nonlocal submitted
         ids = records["id"].astype(np.int64)
         if np.any(submitted_at[ids] >= 0):
             raise ConservationError(f"ray id {int(ids[submitted_at[ids] >= 0][0])} submitted twice")
         submitted_at[ids] = cycles
-        records["cycle"] = cycles
         submitted += len(records)
-        engine.submit(records)
+        if not by_engine:
+            records["cycle"] = cycles
+            engine.submit(records)
+
+    def start(after=None):
+        """Queue a launch (the last one stopped for ``after``); whether it has the batch's
+        prepared rays."""
+        if ahead is not None and after == R.EngineStop.SHADE:
+            ahead.hand_over(submitted_at)
+        engine.start(cycles)
+        return ahead is not None and ahead.live
+
+    def shade(results, prepared):
+        nonlocal stored_ahead
+        np.add.at(returned, results["id"].astype(np.int64), 1)
+        if prepared:
+            shader.shade(results, ahead=True)
+            rays, at, by_engine = ahead.spawned(results)
+            stored_ahead += int(by_engine.sum())
+            submit(rays[by_engine], at[by_engine], by_engine=True)
+            if not by_engine.all():
+                submit(rays[~by_engine], at[~by_engine])
+        else:
+            spawned, stored_at = shader.shade(results)
+            if len(spawned):
+                submit(spawned, stored_at)
+        bar.update(len(results))
 
     # Progress in rays against the most a frame can have (misses spawn none: it may end early).
     with tqdm(total=shader.id_count, desc=f"simulate {shader.name}", unit="ray", file=sys.stderr,
               disable=not progress, leave=False) as bar:
         for first in range(0, n_pix, batch):
             pixels = np.arange(first, min(n_pix, first + batch))
+            if ahead is not None:
+                ahead.begin(pixels)
             submit(shader.begin(pixels), engine.now)
-            results, stop = engine.launch(cycles)
+            prepared = start()
+            results, stop = engine.finish()
             while True:
                 if len(results):
                     # The next launch runs while the host shades these results: the rays they
                     # spawn count as coming until they are handed over, so the engine stops
                     # where it would need them, and every counter is as if it had waited.
-                    engine.start(cycles)
-                    np.add.at(returned, results["id"].astype(np.int64), 1)
-                    spawned, stored_at = shader.shade(results)
-                    if len(spawned):
-                        submit(spawned, stored_at)
-                    bar.update(len(results))
+                    # With rays prepared, results that leave the host rays to store are shaded
+                    # first instead, where the input queue's ring has room for those rays: a
+                    # launch beside them could store none itself.
+                    overlap = not prepared or not engine.room_for(sum(R.SpawnWord.owed(results)))
+                    if overlap:
+                        following_prepared = start(stop)
+                    shade(results, prepared)
+                    if not overlap:
+                        engine.shaded(results)
+                        following_prepared = start(stop)
                     following, stop = engine.finish()
-                    engine.shaded(results)
-                    results = following
+                    if overlap:
+                        engine.shaded(results)
+                    results, prepared = following, following_prepared
                 elif stop == R.EngineStop.IDLE and engine.queued == 0:
                     break
                 else:
-                    results, stop = engine.launch(cycles)
+                    prepared = start(stop)
+                    results, stop = engine.finish()
     rows = engine.counter_rows()
     maxima = np.array([n.startswith("max_") for n in counters.NAMES])
     rows = np.where(maxima, rows, rows - before_rows)
@@ -137,8 +181,8 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
         )
     # Host-side counts: they depend on when the host shades, the others do not.
     stops = engine.shade_stops - before_stops
-    counts.update(rays_submitted=submitted, launches=engine.launches - before_launches,
+    counts.update(rays_submitted=submitted, launches=engine.launches - before_launches, stored_ahead=stored_ahead,
                   **{f"shade_stops_{c.name.lower()}": stops[c.name.lower()] for c in R.ShadeCause})
     hist = (engine.latency_histogram() - before_hist).sum(axis=0)
-    return FrameResult(shader.image(), counts, engine.now, time.perf_counter() - start,
+    return FrameResult(shader.image(), counts, engine.now, time.perf_counter() - began,
                        [counters.as_dict(r) for r in rows[1:]], hist, engine.channel_bytes() - before_channels)

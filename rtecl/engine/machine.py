@@ -133,7 +133,7 @@ class Engine:
     """
 
     #: Index of the kernel argument that says at which cycle a launch ends.
-    END_ARG = 24
+    END_ARG = 26
 
     def __init__(self, image: AccelImage, rt: Runtime, config: EngineConfig | None = None,
                  trace_capacity: int = 0, treelets: Treelets | None = None, pool_capacity: int = 0,
@@ -205,6 +205,10 @@ class Engine:
         rt.check_fits(tree_bytes, "the threads' wait trees")
         self.d_thread_trees = cl.Buffer(ctx, mf.READ_WRITE, tree_bytes)
         self._treelet_buffers()
+        self.spawn_first = np.zeros(0, np.uint32)
+        self.d_spawn_first = cl.Buffer(ctx, mf.READ_ONLY, 4)
+        self.d_prepared = cl.Buffer(ctx, mf.READ_ONLY, R.QUEUE_RAY.itemsize)
+        self._prepared_cap = 1
         self._set_buffers()
         self.pending: collections.deque[np.ndarray] = collections.deque()
         self._in_flight = None  # the launch start queued: (end, its event, its state, host arrays)
@@ -220,7 +224,8 @@ class Engine:
                              self.d_unit_regs, self.d_channels, self.d_counters, self.d_histogram,
                              self.d_trace, self.d_trace_count, np.uint32(self.trace_capacity),
                              self.d_starts, self.d_queues, self.d_tournament, self.d_pool,
-                             self.d_pool_stack, self.d_lane_stacks, self.d_thread_trees, np.uint64(0))
+                             self.d_pool_stack, self.d_lane_stacks, self.d_thread_trees,
+                             self.d_spawn_first, self.d_prepared, np.uint64(0))
 
     def _treelet_buffers(self) -> None:
         """Treelet queues, the scheduler's tournament tree, the pool of queue records and the
@@ -253,6 +258,42 @@ class Engine:
         entries = records * self.record_stack if self.treelets else 1
         self.rt.check_fits(entries * R.TREELET_ENTRY.itemsize, "the treelet queue records' stacks")
         return cl.Buffer(self.rt.context, cl.mem_flags.READ_WRITE, entries * R.TREELET_ENTRY.itemsize)
+
+    def prepare(self, id_count: int, parents: np.ndarray, first: np.ndarray, records: np.ndarray) -> None:
+        """Hand the engine rays the shader has prepared ahead (QUEUE_RAY ``records``): the result
+        of ray ``parents[i]`` makes the shader store ``records[first[i]:]``, as many as its spawn
+        word says, and the engine stores them itself at that result's cycle (kernels/engine_io.h
+        store_prepared), so the host need not shade before the engine goes on. Rays of ids below
+        ``id_count`` that are not parents have none prepared. They replace what an earlier call
+        prepared; not while a launch runs."""
+        if self._in_flight is not None:
+            raise RuntimeError("a launch is running: finish it first")
+        rt, ctx, q = self.rt, self.rt.context, self.rt.queue
+        rt.check_fits(len(records) * R.QUEUE_RAY.itemsize + id_count * 4, "the rays prepared ahead")
+        fresh = len(self.spawn_first) != id_count
+        if fresh:
+            self.spawn_first = np.full(id_count, R.LIST_END, np.uint32)
+            self.d_spawn_first = cl.Buffer(ctx, cl.mem_flags.READ_ONLY, max(id_count, 1) * 4)
+        self.spawn_first[parents] = first
+        if len(records) > self._prepared_cap:
+            self._prepared_cap = len(records)
+            self.d_prepared = cl.Buffer(ctx, cl.mem_flags.READ_ONLY, len(records) * R.QUEUE_RAY.itemsize)
+        if len(records):
+            cl.enqueue_copy(q, self.d_prepared, np.ascontiguousarray(records, R.QUEUE_RAY))
+        if fresh:
+            cl.enqueue_copy(q, self.d_spawn_first, self.spawn_first)
+        elif len(parents):
+            # The ids a batch prepares lie in two runs (its pixels' primaries, then their AO
+            # rays): upload the span on either side of the largest gap.
+            ids = np.sort(parents)
+            cut = int(np.argmax(np.diff(ids))) + 1 if len(ids) > 1 else len(ids)
+            for run in (ids[:cut], ids[cut:]):
+                if len(run):
+                    lo, hi = int(run[0]), int(run[-1]) + 1
+                    cl.enqueue_copy(q, self.d_spawn_first, self.spawn_first[lo:hi], dst_offset=lo * 4)
+        q.finish()
+        self.state[0]["prepared_ids"] = id_count
+        self._set_buffers()
 
     def _grow_pool(self) -> None:
         """Double the pool of queue records: copy it, and put the new records in front of the
@@ -340,6 +381,12 @@ class Engine:
         """Rays waiting in queues: the input queue, the stores waiting for it, the treelet queues."""
         s = self.state[0]
         return int(s["ring_tail"] - s["ring_head"]) + self.host_waiting + int(s["queued"])
+
+    def room_for(self, rays: int) -> bool:
+        """Whether ``rays`` more stores (rays > 0) would all find a slot in the input queue's
+        ring after the stores waiting on the host: then the engine may store the next ones."""
+        s = self.state[0]
+        return rays > 0 and self.host_waiting + rays <= self.ring_slots - int(s["ring_tail"] - s["ring_head"])
 
     def counted_sizes(self) -> dict[str, int]:
         """Bytes counted per record moved through main memory (``records.counted_sizes``)."""

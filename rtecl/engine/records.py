@@ -79,7 +79,7 @@ TREELET_QUEUE = record_dtype([("head", U4), ("tail", U4), ("size", U4), ("pad", 
 #: A queue's head or tail index (4 B): one is written for every record moved in or out.
 QUEUE_POINTER = np.dtype(U4)
 
-#: Registers the units share, between launches (104 B). The input queue is a ring of
+#: Registers the units share, between launches (112 B). The input queue is a ring of
 #: ``ring_slots`` QUEUE_RAY records with monotonic counts: ``[ring_head, ring_stored)`` are
 #: stored in the queue (at most ``capacity``), ``[ring_stored, ring_tail)`` wait for room on
 #: the device, and ``host_waiting`` more on the host. The results written since the host last
@@ -89,6 +89,8 @@ QUEUE_POINTER = np.dtype(U4)
 #: ``error_ray`` names the ray of an error. Treelets: ``active`` the treelet the lazy scheduler's
 #: units load from (0xFFFFFFFF: none), ``pool_free`` the first free record,
 #: ``pool_used``/``pool_cap`` records in use and in all, ``queued`` rays in the treelet queues.
+#: ``prepared_ids``: ray ids below it may have rays prepared ahead (Engine.prepare);
+#: ``resume_unit``: the unit a launch stopped in (the units before it have run its last cycle).
 ENGINE_STATE = record_dtype(
     [
         ("now", U8), ("ring_head", U8), ("ring_stored", U8), ("ring_tail", U8), ("l2_clock", U8),
@@ -96,8 +98,9 @@ ENGINE_STATE = record_dtype(
         ("host_waiting", U4), ("spawn_exact", U4), ("spawn_bound", U4), ("stop", U4),
         ("error_ray", U4), ("shade_cause", U4), ("active", U4), ("n_treelets", U4),
         ("pool_free", U4), ("pool_used", U4), ("pool_cap", U4), ("queued", U4),
+        ("prepared_ids", U4), ("resume_unit", U4),
     ],
-    8 * 5 + 4 * 16,
+    8 * 5 + 4 * 18,
 )
 
 #: One unit's registers between launches (32 B): when its traversal unit, geometry unit and IO
@@ -112,11 +115,13 @@ MEMORY_CHANNEL = record_dtype([("free_fp", U8), ("bytes", U8), ("open_row", U4),
 class SpawnWord:
     """How many rays a ray's result makes the shader store, packed in one word: bits 0..14 if
     the ray hit something, bits 15..29 if it missed, bit 30 set where these are only bounds
-    (the shader decides on the order results come back in)."""
+    (the shader decides on the order results come back in). In a RESULT, bit 31 set says the
+    engine itself stored the rays, which the host had prepared (Engine.prepare)."""
 
     BITS = 15
     MAX = (1 << BITS) - 1
     BOUND = 1 << 30
+    STORED = 1 << 31
 
     @classmethod
     def make(cls, on_hit, on_miss, bound: bool = False):
@@ -136,9 +141,17 @@ class SpawnWord:
     def owed(cls, results) -> tuple[int, int]:
         """What RESULT records make the shader store, as the engine counted it when it wrote
         them (kernels/engine_io.h write_result): (exact rays, at most this many more)."""
-        on_hit, on_miss, bound = cls.counts(results["spawn"])
-        n = np.where(results["hit"]["prim"] >= 0, on_hit, on_miss).astype(np.int64)
-        return int(n[~bound].sum()), int(n[bound].sum())
+        n = cls.spawned(results)
+        bound = (results["spawn"] & cls.BOUND) != 0
+        owed = (results["spawn"] & cls.STORED) == 0
+        return int(n[~bound & owed].sum()), int(n[bound & owed].sum())
+
+    @classmethod
+    def spawned(cls, results) -> np.ndarray:
+        """Rays (int64, per RESULT record) its spawn word says the shader stores for it, or at
+        most stores where the word is a bound."""
+        on_hit, on_miss, _ = cls.counts(results["spawn"])
+        return np.where(results["hit"]["prim"] >= 0, on_hit, on_miss).astype(np.int64)
 
 
 class EngineStop(enum.IntEnum):

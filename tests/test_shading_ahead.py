@@ -1,0 +1,113 @@
+"""Shading ahead (rtecl.engine.ahead): the engine stores rays the shader prepared from the
+functional primary hits, and every counter and the image stay those of a shader that makes each
+ray when its parent's result comes back."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rtecl.accel import build
+from rtecl.camera import camera_for
+from rtecl.engine import EngineConfig
+from rtecl.engine.frame import machine_counters, run_frame
+from rtecl.engine.machine import Engine
+from rtecl.errors import RteclError
+from rtecl.host.ao import AOParams, ao_sample_rays, pixel_sample_rays
+from rtecl.host.shaders import SHADERS, TailShader
+from rtecl.procedural import BUILTIN_SCENES
+
+
+def _frames(rt, shader, batch=None, **cfg):
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=24, height=16)
+    img = build(sc, "bkd")
+    out = {}
+    for ahead in (True, False):
+        sh = SHADERS[shader](sc, cam.rays(), AOParams(spp=4))
+        out[ahead] = run_frame(Engine(img, rt, EngineConfig(**cfg)), sh, batch=batch, ahead=ahead)
+    return out[True], out[False]
+
+
+@pytest.mark.parametrize("shader", ["tail", "continuation"])
+@pytest.mark.parametrize("cfg", [
+    dict(),
+    dict(treelets=True),
+    # A small ring: stores wait on the host, and the engine leaves them to it meanwhile.
+    dict(queue_capacity=64, staging_records=4),
+    dict(treelets=True, queue_capacity=64, staging_records=4, units=2),
+    dict(treelets=True, l2=True, launch_cycles=2_000),
+], ids=["plain", "treelets", "small-ring", "small-ring-treelets-2-units", "treelets-l2-short-launches"])
+def test_ahead_changes_no_counter_and_no_pixel(rt, shader, cfg):
+    ahead, online = _frames(rt, shader, **cfg)
+    assert machine_counters(ahead.counters) == machine_counters(online.counters)
+    np.testing.assert_array_equal(ahead.image, online.image)
+    assert ahead.cycles == online.cycles
+    assert online.counters["stored_ahead"] == 0
+    if cfg.get("treelets"):
+        # With treelets the online frame stops for the host again and again: ahead, the engine
+        # stores the prepared rays itself and stops far less often.
+        assert ahead.counters["stored_ahead"] > 0
+        assert ahead.counters["launches"] < online.counters["launches"]
+        assert sum(v for k, v in ahead.counters.items() if k.startswith("shade_stops_")) < \
+            sum(v for k, v in online.counters.items() if k.startswith("shade_stops_"))
+
+
+def test_ahead_in_batches(rt):
+    ahead, online = _frames(rt, "continuation", batch=100, treelets=True)
+    assert machine_counters(ahead.counters) == machine_counters(online.counters)
+    np.testing.assert_array_equal(ahead.image, online.image)
+    assert ahead.counters["stored_ahead"] > 0
+
+
+def test_several_rays_in_flight_are_shaded_online(rt):
+    # Which return emits a sample depends on the order results come back in: nothing to prepare.
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=12, height=8)
+    sh = SHADERS["continuation"](sc, cam.rays(), AOParams(spp=4), in_flight=2)
+    assert not sh.can_prepare
+    frame = run_frame(Engine(build(sc, "bkd"), rt, EngineConfig(treelets=True)), sh)
+    assert frame.counters["stored_ahead"] == 0
+
+
+def test_all_samples_of_a_pixel_equal_the_samples_one_by_one():
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n[::7] = [0.0, 0.0, -1.0]  # the basis's sign branch, both ways
+    n[::11] = [0.0, 0.0, 1.0]
+    o = rng.normal(size=(500, 3))
+    pixels = rng.permutation(5000)[:500]
+    params = AOParams(spp=5, seed=99)
+    every = pixel_sample_rays(o, n, pixels, params, 2.5, chunk=64)
+    one_by_one = ao_sample_rays(np.repeat(o, 5, axis=0), np.repeat(n, 5, axis=0), np.repeat(pixels, 5),
+                                np.tile(np.arange(5), 500), params, 2.5)
+    np.testing.assert_array_equal(every.view(np.uint32), one_by_one.view(np.uint32))
+
+
+class _WrongHits(TailShader):
+    """Prepares its rays from primary hits the engine will not find."""
+
+    def prepare(self, pixels, t, prim):
+        return super().prepare(pixels, t * np.float32(1.5), prim)
+
+
+class _Unprepared(TailShader):
+    """Prepares nothing for half its primary hits."""
+
+    def prepare(self, pixels, t, prim):
+        parents, first, records = super().prepare(pixels, t, prim)
+        return parents[::2], first[::2], records
+
+
+@pytest.mark.parametrize("shader, message", [
+    (_WrongHits, r"ray \d+: the engine's hit \(t=.*\) differs from the functional kernel's"),
+    (_Unprepared, r"ray \d+: its result spawns rays that were not prepared"),
+])
+def test_prepared_rays_that_do_not_fit_the_frame_fail_loudly(rt, shader, message):
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=24, height=16)
+    # Treelets: the frame stops for shading early, and so starts preparing.
+    eng = Engine(build(sc, "bkd"), rt, EngineConfig(treelets=True))
+    with pytest.raises(RteclError, match=message):
+        run_frame(eng, shader(sc, cam.rays(), AOParams(spp=4)))
