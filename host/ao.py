@@ -73,13 +73,14 @@ def ao_sample_rays(origins: np.ndarray, normals: np.ndarray, owner: np.ndarray, 
 
 
 def pixel_sample_rays(origins: np.ndarray, normals: np.ndarray, pixels: np.ndarray, params: AOParams,
-                      diagonal: float, chunk: int = 2048) -> np.ndarray:
+                      diagonal: float, chunk: int = 2048, out: np.ndarray | None = None) -> np.ndarray:
     """Every sample of every pixel in ``pixels`` (frames ``origins``, ``normals``), pixel by
-    pixel: float32 (P * spp, 8) rays, ray j * spp + k being ``ao_sample_rays`` of pixel j's
-    sample k, bit for bit. What depends on the pixel alone (its hash key, its tangent basis) is
-    worked out once per pixel, and the rest in chunks of pixels whose arrays stay in cache."""
+    pixel: float32 (P * spp, 8) rays (written into ``out`` if given, e.g. a view of queue
+    records), ray j * spp + k being ``ao_sample_rays`` of pixel j's sample k, bit for bit. What
+    depends on the pixel alone (its hash key, its tangent basis) is worked out once per pixel,
+    and the rest in chunks of pixels whose arrays stay in cache."""
     spp = params.spp
-    rays = np.empty((len(pixels) * spp, 8), np.float32)
+    rays = np.empty((len(pixels) * spp, 8), np.float32) if out is None else out
     rays[:, 3] = 0.0
     rays[:, 7] = params.length * diagonal
     keys = pixel_keys(params.seed, pixels)
@@ -87,13 +88,12 @@ def pixel_sample_rays(origins: np.ndarray, normals: np.ndarray, pixels: np.ndarr
     t, s = hemisphere_basis(n)
     samples = np.arange(spp)
     for c in range(0, len(pixels), chunk):
-        sl, out = slice(c, c + chunk), slice(c * spp, (c + chunk) * spp)
+        sl, rows = slice(c, c + chunk), slice(c * spp, (c + chunk) * spp)
         m = len(keys[sl])
         u = keyed_uniform(np.repeat(keys[sl], spp), np.tile(samples, m), 2)
-        block = rays[out].reshape(m, spp, 8)
-        block[:, :, 0:3] = origins[sl, None, :]
+        rays[rows, 0:3] = np.repeat(origins[sl], spp, axis=0)
         for i, comp in enumerate(lift(t[sl], s[sl], n[sl], u[:, 0].reshape(m, spp), u[:, 1].reshape(m, spp))):
-            block[:, :, 4 + i] = comp
+            rays[rows, 4 + i] = comp.ravel()
     return rays
 
 

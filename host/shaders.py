@@ -7,6 +7,10 @@ sampling), so they give its image bit for bit; they differ only in when rays are
 
 from __future__ import annotations
 
+import concurrent.futures
+import functools
+import os
+
 import numpy as np
 
 from rtecl import layouts as L
@@ -16,15 +20,59 @@ from rtecl.host.ao import AOParams, ao_image, ao_sample_rays, pixel_sample_rays,
 from rtecl.scene import Scene
 
 
-def queue_records(rays: np.ndarray, ids: np.ndarray, any_hit: bool, spawn=0) -> np.ndarray:
+def queue_records(rays: np.ndarray | None, ids: np.ndarray, any_hit: bool, spawn=0) -> np.ndarray:
     """QUEUE_RAY records of float32 (N, 8) rays with their ids; ``spawn``: SpawnWords (per ray
-    or one for all), the rays the shader stores when a result comes back."""
-    rec = np.zeros(len(rays), R.QUEUE_RAY)
-    rec["ray"] = np.ascontiguousarray(rays, np.float32).view(L.RAY).reshape(-1)
+    or one for all), the rays the shader stores when a result comes back. ``rays`` None leaves
+    the rays to be written through ``record_rays``."""
+    rec = np.zeros(len(ids), R.QUEUE_RAY)
+    if rays is not None:
+        rec["ray"] = np.ascontiguousarray(rays, np.float32).view(L.RAY).reshape(-1)
     rec["id"] = ids
     rec["flags"] = R.QUEUE_RAY_ANY_HIT if any_hit else 0
     rec["spawn"] = spawn
     return rec
+
+
+def record_rays(records: np.ndarray) -> np.ndarray:
+    """The rays of QUEUE_RAY ``records`` as a float32 (N, 8) view, to write in place."""
+    return np.ndarray((len(records), 8), np.float32, buffer=records, offset=R.QUEUE_RAY.fields["ray"][1],
+                      strides=(R.QUEUE_RAY.itemsize, 4))
+
+
+#: Pixels below which ``sample_records`` makes its rays in one thread.
+PARALLEL_PIXELS = 8192
+
+
+@functools.cache
+def _workers() -> concurrent.futures.ThreadPoolExecutor:
+    return concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1,
+                                                 thread_name_prefix="rtecl-shade")
+
+
+def sample_records(shader, origin, normal, pixels: np.ndarray) -> np.ndarray:
+    """Queue records of every AO sample of ``pixels`` (their frames ``origin``, ``normal``),
+    pixel by pixel, with the shader's spawn words. Many pixels are split between the cores
+    (numpy releases the interpreter in its loops; each part writes its own records): the
+    primary hits of a frame's first launches come faster than one core makes their rays, while
+    the engine waits for them."""
+    spp = shader.params.spp
+    sample = np.tile(np.arange(spp), len(pixels))
+    ids = shader.n_pixels + np.repeat(pixels, spp) * spp + sample
+    records = queue_records(None, ids.astype(np.uint32), any_hit=True, spawn=shader._ao_spawn(sample))
+    rays = record_rays(records)
+
+    def part(lo, hi):
+        pixel_sample_rays(origin[lo:hi], normal[lo:hi], pixels[lo:hi], shader.params, shader.scene.diagonal,
+                          out=rays[lo * spp:hi * spp])
+
+    parts = min(os.cpu_count() or 1, -(-len(pixels) // PARALLEL_PIXELS))
+    cuts = np.linspace(0, len(pixels), parts + 1).astype(int) if parts > 1 else [0, len(pixels)]
+    if len(cuts) > 2:
+        for f in [_workers().submit(part, lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:])]:
+            f.result()
+    else:
+        part(0, len(pixels))
+    return records
 
 
 class AOShader:
@@ -35,7 +83,8 @@ class AOShader:
         self.n_pixels = n = len(primary)
         self.t = np.full(n, np.inf, np.float32)
         self.prim = np.full(n, -1, np.int32)
-        self.occluded = np.zeros(n, np.int64)
+        # The pixels of AO rays that hit something, batch by batch (counted in ``image``).
+        self._occluders: list[np.ndarray] = []
         self.id_count = n * (1 + params.spp)
         # Each primary hit's AO frame (origin off the surface, normal), kept for its samples.
         self.origin = np.zeros((n, 3))
@@ -68,10 +117,7 @@ class AOShader:
                                         self.params)
         spp = self.params.spp
         # Every sample of every such pixel, pixel by pixel: pixel j's sample k is record j*spp+k.
-        rays = pixel_sample_rays(origin, normal, hit_pix, self.params, self.scene.diagonal)
-        sample = np.tile(np.arange(spp), len(hit_pix))
-        ids = self.n_pixels + np.repeat(hit_pix, spp) * spp + sample
-        records = queue_records(rays, ids.astype(np.uint32), any_hit=True, spawn=self._ao_spawn(sample))
+        records = sample_records(self, origin, normal, hit_pix)
         parents, first = self._prepared_links(hit_pix, np.arange(len(hit_pix), dtype=np.int64) * spp)
         return parents, first.astype(np.uint32), records
 
@@ -93,7 +139,7 @@ class AOShader:
         hit = results["hit"]["prim"][~is_primary] >= 0
         # A hit subtracts the ray's weight from its pixel's ambient light; kept as a count so
         # that the value does not depend on the order results arrive in.
-        np.add.at(self.occluded, owner[hit], 1)
+        self._occluders.append(owner[hit])
         if ahead:
             differ = (self.t[pix] != self.ahead_t[pix]) | (self.prim[pix] != self.ahead_prim[pix])
             if np.any(differ):
@@ -125,7 +171,8 @@ class AOShader:
 
     def image(self) -> np.ndarray:
         """The AO value per pixel (flat), as ``rtecl render`` computes it."""
-        return ao_image(self.occluded, self.prim >= 0, self.params)
+        occluded = np.bincount(np.concatenate([np.zeros(0, np.int64), *self._occluders]), minlength=self.n_pixels)
+        return ao_image(occluded, self.prim >= 0, self.params)
 
 
 class TailShader(AOShader):
@@ -148,13 +195,8 @@ class TailShader(AOShader):
         return hit_pixels, block
 
     def _spawn(self, hit_pixels, hit_pos, ao_owner, ao_pos, cycle):
-        spp = self.params.spp
-        rays = pixel_sample_rays(self.origin[hit_pixels], self.normal[hit_pixels], hit_pixels, self.params,
-                                 self.scene.diagonal)
-        sample = np.tile(np.arange(spp), len(hit_pixels))
-        ids = self.n_pixels + np.repeat(hit_pixels, spp) * spp + sample
-        return (queue_records(rays, ids.astype(np.uint32), any_hit=True, spawn=self.spawn_ao),
-                np.repeat(cycle[hit_pos], spp))
+        records = sample_records(self, self.origin[hit_pixels], self.normal[hit_pixels], hit_pixels)
+        return records, np.repeat(cycle[hit_pos], self.params.spp)
 
 
 class ContinuationShader(AOShader):

@@ -138,9 +138,9 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineSt
     }
     /* Rays the shader stores for this cycle's results count as there: with none stored yet,
      * the load below stops for them before anything else issues in this cycle. */
-    const Unseen unseen_now = input_queue_unseen(state);
+    const Unseen unseen_now = w->n_idle && regs->io_free <= now ? input_queue_unseen(state) : (Unseen){0u, 0u};
     const int waiting = unseen_now.coming || unseen_now.maybe;
-    if (w->n_idle && (waiting || !no_rays(machine, state)) && regs->io_free <= now) {
+    if (w->n_idle && regs->io_free <= now && (waiting || !no_rays(machine, state))) {
         const int i = tree_thread(tree_top(w->tree[WAIT_IDLE]));
         __global EngineThread *thread = threads + i;
 #if TREELETS

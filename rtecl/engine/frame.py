@@ -94,7 +94,7 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
     cycles = engine.config.launch_cycles
     submitted_at = np.full(shader.id_count, -1, np.int64)
     returned = np.zeros(shader.id_count, np.uint8)
-    submitted = stored_ahead = 0
+    submitted = stored_ahead = results_seen = 0
     ahead = ShadingAhead(engine, shader) if ahead and getattr(shader, "can_prepare", False) else None
 
     def submit(records, cycles, by_engine=False):
@@ -118,8 +118,10 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
         return ahead is not None and ahead.live
 
     def shade(results, prepared):
-        nonlocal stored_ahead
-        np.add.at(returned, results["id"].astype(np.int64), 1)
+        nonlocal stored_ahead, results_seen
+        # A duplicate within one batch counts once here: results_seen counts every return.
+        returned[results["id"].astype(np.int64)] += 1
+        results_seen += len(results)
         if prepared:
             shader.shade(results, ahead=True)
             rays, at, by_engine = ahead.spawned(results)
@@ -172,12 +174,13 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
     rows = np.where(maxima, rows, rows - before_rows)
     counts = counters.totals(rows)
     finished = int(np.count_nonzero(returned))
-    if finished != submitted or counts["rays_finished"] != submitted or np.any(returned > 1):
+    twice = results_seen - finished
+    if finished != submitted or counts["rays_finished"] != submitted or twice:
         missing = np.flatnonzero((submitted_at >= 0) & (returned == 0))
         raise ConservationError(
             f"{submitted} rays submitted, {finished} came back, {counts['rays_finished']} finished in "
             f"the engine ({len(missing)} missing{', first id ' + str(int(missing[0])) if len(missing) else ''}; "
-            f"{int(np.sum(returned > 1))} returned twice)"
+            f"{twice} returned twice)"
         )
     # Host-side counts: they depend on when the host shades, the others do not.
     stops = engine.shade_stops - before_stops
