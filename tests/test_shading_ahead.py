@@ -25,7 +25,8 @@ def _frames(rt, shader, batch=None, **cfg):
     out = {}
     for ahead in (True, False):
         sh = SHADERS[shader](sc, cam.rays(), AOParams(spp=4))
-        out[ahead] = run_frame(Engine(img, rt, EngineConfig(**cfg)), sh, batch=batch, ahead=ahead)
+        # Prepared at the first stop, so that even these small frames run mostly ahead.
+        out[ahead] = run_frame(Engine(img, rt, EngineConfig(**cfg)), sh, batch=batch, ahead=ahead, ahead_after=1)
     return out[True], out[False]
 
 
@@ -107,7 +108,25 @@ class _Unprepared(TailShader):
 def test_prepared_rays_that_do_not_fit_the_frame_fail_loudly(rt, shader, message):
     sc = BUILTIN_SCENES["room"](0.02)
     cam = dataclasses.replace(camera_for(sc), width=24, height=16)
-    # Treelets: the frame stops for shading early, and so starts preparing.
+    # Treelets: the frame stops for shading early, and so prepares its rays.
     eng = Engine(build(sc, "bkd"), rt, EngineConfig(treelets=True))
     with pytest.raises(RteclError, match=message):
-        run_frame(eng, shader(sc, cam.rays(), AOParams(spp=4)))
+        run_frame(eng, shader(sc, cam.rays(), AOParams(spp=4)), ahead_after=1)
+
+
+def test_rays_are_prepared_only_for_batches_that_stop_often(rt):
+    # A batch is shaded online until it has stopped STOPS_BEFORE_PREPARING times for shading:
+    # tail shaders without treelets stop a few dozen times here, continuations with treelets
+    # hundreds.
+    from rtecl.engine.ahead import STOPS_BEFORE_PREPARING
+
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=24, height=16)
+    img = build(sc, "bkd")
+    counts = {}
+    for shader, treelets in (("tail", False), ("continuation", True)):
+        sh = SHADERS[shader](sc, cam.rays(), AOParams(spp=4))
+        counts[shader] = run_frame(Engine(img, rt, EngineConfig(treelets=treelets)), sh).counters
+    stops = {k: sum(v for n, v in c.items() if n.startswith("shade_stops_")) for k, c in counts.items()}
+    assert stops["tail"] < STOPS_BEFORE_PREPARING and counts["tail"]["stored_ahead"] == 0
+    assert counts["continuation"]["stored_ahead"] > 0

@@ -22,29 +22,38 @@ from rtecl.errors import RteclError
 from rtecl.trace import Tracer
 
 
-class ShadingAhead:
-    """The rays a shader prepares for a batch of pixels, made at the batch's first stop for
-    shading (before it the engine does not wait for the host, and most frames without treelets
-    never stop until their last rays: preparing would only cost) and handed to the engine then,
-    between launches."""
+#: Stops for shading of a batch after which its rays are prepared: each stop is a round trip
+#: to the host (about 0.3-0.5 ms here), preparing a 512x512 frame's rays about a second, so a
+#: batch that stops only now and then is shaded online throughout.
+STOPS_BEFORE_PREPARING = 256
 
-    def __init__(self, engine: Engine, shader):
-        self.engine, self.shader = engine, shader
-        self.tracer = None  # made at the first stop: frames that never stop need none
+
+class ShadingAhead:
+    """The rays a shader prepares for a batch of pixels, made once the batch has stopped
+    ``after_stops`` times for shading (before, the engine rarely waits for the host, and most
+    frames without treelets never stop until their last rays: preparing would only cost), and
+    handed to the engine then, between launches."""
+
+    def __init__(self, engine: Engine, shader, after_stops: int = STOPS_BEFORE_PREPARING):
+        self.engine, self.shader, self.after_stops = engine, shader, max(1, after_stops)
+        self.tracer = None  # made when first needed: most frames need none
         self.records = np.zeros(0, R.QUEUE_RAY)
         self.pixels = np.zeros(0, np.int64)
+        self.stops = 0
         #: Whether launches started now find the batch's rays in the engine.
         self.live = False
 
     def begin(self, pixels: np.ndarray) -> None:
         """A new batch of pixels (the last one is done)."""
-        self.pixels, self.live = pixels, False
+        self.pixels, self.live, self.stops = pixels, False, 0
 
-    def hand_over(self, submitted_at: np.ndarray) -> None:
-        """Between launches: find the batch's primary hits, make its rays and give them to the
-        engine, but for the parents whose rays the shader has stored already (``submitted_at``
-        of their first ray >= 0)."""
-        if self.live:
+    def stopped(self, submitted_at: np.ndarray) -> None:
+        """The last launch stopped for shading (the engine is idle): at the batch's
+        ``after_stops``-th stop, find its primary hits, make its rays and give them to the
+        engine, but for the parents whose rays the shader has stored already
+        (``submitted_at`` of their first ray >= 0)."""
+        self.stops += 1
+        if self.live or self.stops < self.after_stops:
             return
         self.tracer = self.tracer or Tracer(self.engine.image, self.engine.rt)
         hits = self.tracer.trace(self.shader.primary[self.pixels])

@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from rtecl.engine import counters
 from rtecl.engine import records as R
-from rtecl.engine.ahead import ShadingAhead
+from rtecl.engine.ahead import STOPS_BEFORE_PREPARING, ShadingAhead
 from rtecl.engine.machine import Engine
 from rtecl.errors import InputError, RteclError
 
@@ -71,15 +71,15 @@ class FrameResult:
 
 
 def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool = False,
-              ahead: bool = True) -> FrameResult:
+              ahead: bool = True, ahead_after: int = STOPS_BEFORE_PREPARING) -> FrameResult:
     """Trace a whole frame: primary rays of each batch of pixels, then whatever the shader
     emits, until no queue holds a ray and the engine is idle.
 
     The shader handles a result at the cycle it left the engine: the rays it emits are stored
     then (or, while the input queue is full, when room frees), and the engine stops wherever a
     decision could depend on them, so their timing does not depend on when the host shades.
-    With ``ahead`` (where the shader ``can_prepare``), at the first stop for shading of a batch
-    the shader makes the batch's rays still to come, from its primary hits as the functional
+    With ``ahead`` (where the shader ``can_prepare``), at the ``ahead_after``-th stop for shading
+    of a batch the shader makes the batch's rays still to come, from its primary hits as the functional
     kernel finds them (rtecl.engine.ahead), and the engine stores each at its parent's result
     cycle itself: the same stores at the same cycles, without stopping for the host. Every id the shader submitted
     must come back exactly once. The counters are this frame's (the engine's caches stay warm
@@ -95,7 +95,7 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
     submitted_at = np.full(shader.id_count, -1, np.int64)
     returned = np.zeros(shader.id_count, np.uint8)
     submitted = stored_ahead = results_seen = 0
-    ahead = ShadingAhead(engine, shader) if ahead and getattr(shader, "can_prepare", False) else None
+    ahead = ShadingAhead(engine, shader, ahead_after) if ahead and getattr(shader, "can_prepare", False) else None
 
     def submit(records, cycles, by_engine=False):
         """Count rays stored at ``cycles``; hand them to the engine unless it stored them."""
@@ -113,7 +113,7 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
         """Queue a launch (the last one stopped for ``after``); whether it has the batch's
         prepared rays."""
         if ahead is not None and after == R.EngineStop.SHADE:
-            ahead.hand_over(submitted_at)
+            ahead.stopped(submitted_at)
         engine.start(cycles)
         return ahead is not None and ahead.live
 
