@@ -84,7 +84,11 @@ ALWAYS_INLINE void tournament_set(const Machine *machine, uint t, uint size)
     __global ulong *node = machine->tournament;
     uint i = TOURNAMENT_LEAVES + t;
     node[i] = ((ulong)size << 32) | (ulong)(0xFFFFFFFFu - t);
-    for (i >>= 1; i >= 1u; i >>= 1) node[i] = MAX(node[2 * i], node[2 * i + 1]);
+    for (i >>= 1; i >= 1u; i >>= 1) {
+        const ulong m = MAX(node[2 * i], node[2 * i + 1]);
+        if (node[i] == m) break;  /* so are the maxima above it: most changes stop low */
+        node[i] = m;
+    }
 }
 
 ALWAYS_INLINE uint tournament_treelet(ulong key) { return 0xFFFFFFFFu - (uint)key; }
