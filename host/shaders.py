@@ -20,13 +20,11 @@ from rtecl.host.ao import AOParams, ao_image, ao_sample_rays, pixel_sample_rays,
 from rtecl.scene import Scene
 
 
-def queue_records(rays: np.ndarray | None, ids: np.ndarray, any_hit: bool, spawn=0) -> np.ndarray:
+def queue_records(rays: np.ndarray, ids: np.ndarray, any_hit: bool, spawn=0) -> np.ndarray:
     """QUEUE_RAY records of float32 (N, 8) rays with their ids; ``spawn``: SpawnWords (per ray
-    or one for all), the rays the shader stores when a result comes back. ``rays`` None leaves
-    the rays to be written through ``record_rays``."""
+    or one for all), the rays the shader stores when a result comes back."""
     rec = np.zeros(len(ids), R.QUEUE_RAY)
-    if rays is not None:
-        rec["ray"] = np.ascontiguousarray(rays, np.float32).view(L.RAY).reshape(-1)
+    rec["ray"] = np.ascontiguousarray(rays, np.float32).view(L.RAY).reshape(-1)
     rec["id"] = ids
     rec["flags"] = R.QUEUE_RAY_ANY_HIT if any_hit else 0
     rec["spawn"] = spawn
@@ -49,21 +47,29 @@ def _workers() -> concurrent.futures.ThreadPoolExecutor:
                                                  thread_name_prefix="rtecl-shade")
 
 
-def sample_records(shader, origin, normal, pixels: np.ndarray) -> np.ndarray:
+def sample_records(shader, origin, normal, pixels: np.ndarray, chunk: int = 1024) -> np.ndarray:
     """Queue records of every AO sample of ``pixels`` (their frames ``origin``, ``normal``),
-    pixel by pixel, with the shader's spawn words. Many pixels are split between the cores
-    (numpy releases the interpreter in its loops; each part writes its own records): the
-    primary hits of a frame's first launches come faster than one core makes their rays, while
-    the engine waits for them."""
+    pixel by pixel, with the shader's spawn words. Each chunk of pixels is written whole while
+    its records are in cache, and many pixels are split between the cores (numpy releases the
+    interpreter in its loops; each part writes its own records): the primary hits of a frame's
+    first launches come faster than one core makes their rays, while the engine waits."""
     spp = shader.params.spp
-    sample = np.tile(np.arange(spp), len(pixels))
-    ids = shader.n_pixels + np.repeat(pixels, spp) * spp + sample
-    records = queue_records(None, ids.astype(np.uint32), any_hit=True, spawn=shader._ao_spawn(sample))
+    records = np.empty(len(pixels) * spp, R.QUEUE_RAY)
     rays = record_rays(records)
+    spawn = np.broadcast_to(np.asarray(shader._ao_spawn(np.arange(spp)), np.uint32), (spp,))
+    sample_ids = shader.n_pixels + np.arange(spp, dtype=np.int64)
 
     def part(lo, hi):
-        pixel_sample_rays(origin[lo:hi], normal[lo:hi], pixels[lo:hi], shader.params, shader.scene.diagonal,
-                          out=rays[lo * spp:hi * spp])
+        for c in range(lo, hi, chunk):
+            e = min(hi, c + chunk)
+            pixel_sample_rays(origin[c:e], normal[c:e], pixels[c:e], shader.params, shader.scene.diagonal,
+                              out=rays[c * spp:e * spp])
+            block = records[c * spp:e * spp].reshape(e - c, spp)
+            block["id"] = pixels[c:e, None].astype(np.int64) * spp + sample_ids
+            block["flags"] = R.QUEUE_RAY_ANY_HIT
+            block["spawn"] = spawn
+            block["pad"] = 0
+            block["cycle"] = 0
 
     parts = min(os.cpu_count() or 1, -(-len(pixels) // PARALLEL_PIXELS))
     cuts = np.linspace(0, len(pixels), parts + 1).astype(int) if parts > 1 else [0, len(pixels)]

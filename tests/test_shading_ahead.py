@@ -130,3 +130,24 @@ def test_rays_are_prepared_only_for_batches_that_stop_often(rt):
     stops = {k: sum(v for n, v in c.items() if n.startswith("shade_stops_")) for k, c in counts.items()}
     assert stops["tail"] < STOPS_BEFORE_PREPARING and counts["tail"]["stored_ahead"] == 0
     assert counts["continuation"]["stored_ahead"] > 0
+
+
+@pytest.mark.parametrize("shader", ["tail", "continuation"])
+def test_sample_records_are_the_records_of_each_sample(shader):
+    # Written chunk by chunk and split between the cores, byte for byte the queue records of
+    # each (pixel, sample) made one by one.
+    from rtecl.host import shaders as S
+
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=64, height=64)
+    sh = SHADERS[shader](sc, cam.rays(), AOParams(spp=5))
+    rng = np.random.default_rng(5)
+    pixels = rng.integers(0, 64 * 64, 3 * S.PARALLEL_PIXELS + 7)
+    n = rng.normal(size=(len(pixels), 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    o = rng.normal(size=(len(pixels), 3))
+    made = S.sample_records(sh, o, n, pixels, chunk=100)
+    k, px = np.tile(np.arange(5), len(pixels)), np.repeat(pixels, 5)
+    rays = ao_sample_rays(np.repeat(o, 5, axis=0), np.repeat(n, 5, axis=0), px, k, sh.params, sc.diagonal)
+    each = S.queue_records(rays, (sh.n_pixels + px * 5 + k).astype(np.uint32), any_hit=True, spawn=sh._ao_spawn(k))
+    assert made.tobytes() == each.tobytes()
