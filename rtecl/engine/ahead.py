@@ -3,9 +3,9 @@
 A shader that ``can_prepare`` stores, for each result, rays that depend on the result only
 through its ray's primary hit. The functional kernel finds those hits before the engine does
 (the engine's hits equal its hits exactly), so the shader can make every ray of a batch before
-their parents' results come back, and the engine itself stores each prepared ray at its parent's result cycle
-(kernels/engine_io.h store_prepared): the same stores at the same cycles as a shader that sees
-each result, without stopping the engine for the host. Until a batch's rays are made, and for
+their parents' results come back, and the engine itself stores each prepared ray at its
+parent's result cycle (kernels/engine_io.h store_prepared): the same stores at the same cycles
+as a shader that sees each result, without stopping the engine for the host. Until a batch's rays are made, and for
 any result the engine could not store for (an earlier store still the host's), the frame runs
 as without: every counter is the same either way (tests/test_shading_ahead.py). This is the
 functional-first split of execution-driven simulators: a functional model runs ahead and the
@@ -58,7 +58,7 @@ class ShadingAhead:
         self.tracer = self.tracer or Tracer(self.engine.image, self.engine.rt)
         hits = self.tracer.trace(self.shader.primary[self.pixels])
         parents, first, self.records = self.shader.prepare(self.pixels, hits.t, hits.prim)
-        keep = submitted_at[self.records["id"][first].astype(np.int64)] < 0 if len(parents) else np.zeros(0, bool)
+        keep = submitted_at[self.records["id"][first].astype(np.int64)] < 0
         self.engine.prepare(self.shader.id_count, parents[keep], first[keep], self.records)
         self.live = True
 

@@ -78,12 +78,12 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
     The shader handles a result at the cycle it left the engine: the rays it emits are stored
     then (or, while the input queue is full, when room frees), and the engine stops wherever a
     decision could depend on them, so their timing does not depend on when the host shades.
-    With ``ahead`` (where the shader ``can_prepare``), at the ``ahead_after``-th stop for shading
-    of a batch the shader makes the batch's rays still to come, from its primary hits as the functional
-    kernel finds them (rtecl.engine.ahead), and the engine stores each at its parent's result
-    cycle itself: the same stores at the same cycles, without stopping for the host. Every id the shader submitted
-    must come back exactly once. The counters are this frame's (the engine's caches stay warm
-    across frames).
+    With ``ahead`` (where the shader ``can_prepare``), at a batch's ``ahead_after``-th stop for
+    shading the shader makes the batch's rays still to come, from its primary hits as the
+    functional kernel finds them (rtecl.engine.ahead), and the engine stores each at its
+    parent's result cycle itself: the same stores at the same cycles, without stopping for the
+    host. Every id the shader submitted must come back exactly once. The counters are this
+    frame's (the engine's caches stay warm across frames).
     """
     began = time.perf_counter()
     # An engine may run several frames: report this one's counts.
@@ -153,16 +153,16 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
                     # With rays prepared, results that leave the host rays to store are shaded
                     # first instead, where the input queue's ring has room for those rays: a
                     # launch beside them could store none itself.
-                    overlap = not prepared or not engine.room_for(sum(R.SpawnWord.owed(results)))
-                    if overlap:
+                    if not prepared or not engine.room_for(sum(R.SpawnWord.owed(results))):
                         following_prepared = start(stop)
-                    shade(results, prepared)
-                    if not overlap:
+                        shade(results, prepared)
+                        following, stop = engine.finish()
+                        engine.shaded(results)
+                    else:
+                        shade(results, prepared)
                         engine.shaded(results)
                         following_prepared = start(stop)
-                    following, stop = engine.finish()
-                    if overlap:
-                        engine.shaded(results)
+                        following, stop = engine.finish()
                     results, prepared = following, following_prepared
                 elif stop == R.EngineStop.IDLE and engine.queued == 0:
                     break
@@ -184,8 +184,8 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
         )
     # Host-side counts: they depend on when the host shades, the others do not.
     stops = engine.shade_stops - before_stops
-    counts.update(rays_submitted=submitted, launches=engine.launches - before_launches, stored_ahead=stored_ahead,
-                  **{f"shade_stops_{c.name.lower()}": stops[c.name.lower()] for c in R.ShadeCause})
+    counts.update(rays_submitted=submitted, launches=engine.launches - before_launches,
+                  stored_ahead=stored_ahead, **{f"shade_stops_{c.name.lower()}": stops[c.name.lower()] for c in R.ShadeCause})
     hist = (engine.latency_histogram() - before_hist).sum(axis=0)
     return FrameResult(shader.image(), counts, engine.now, time.perf_counter() - began,
                        [counters.as_dict(r) for r in rows[1:]], hist, engine.channel_bytes() - before_channels)

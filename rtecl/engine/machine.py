@@ -429,21 +429,16 @@ class Engine:
             s["ring_tail"] = int(s["ring_tail"]) + len(rec)
         return sent
 
-    def launch(self, cycles: int) -> tuple[np.ndarray, int]:
-        """Run the engine for at most ``cycles`` cycles; returns (RESULT records, EngineStop).
-
-        It stops early when nothing can happen until the host acts (``IDLE``), when a decision
-        needs the rays the shader is yet to store or the host still holds (``SHADE``), when the
-        result buffer is full, or on an overflow (raised). A pool too small for a pass grows.
-        The rays the results spawn count as coming until ``shaded`` is called for them.
-        """
-        self.start(cycles)
-        return self.finish()
-
     def start(self, cycles: int) -> None:
         """Queue a launch of at most ``cycles`` cycles and return at once: the host may shade
         earlier results while it runs (``finish`` waits for it). Rays handed over with ``submit``
-        after this reach the engine at the next launch."""
+        after this reach the engine at the next launch.
+
+        The launch stops early when nothing can happen until the host acts (``IDLE``), when a
+        decision needs the rays the shader is yet to store or the host still holds (``SHADE``),
+        when the result buffer is full, or on an overflow (raised by ``finish``). A pool too
+        small for a pass grows. The rays the results spawn count as coming until ``shaded`` is
+        called for them."""
         if self._in_flight is not None:
             raise RuntimeError("a launch is already running: finish it first")
         self.state[0]["res_count"] = 0
@@ -465,7 +460,7 @@ class Engine:
         return end, done, state_out, (sent, state_in)  # the host arrays must live until done
 
     def finish(self) -> tuple[np.ndarray, int]:
-        """Wait for the launch ``start`` queued; (RESULT records, EngineStop) as ``launch``."""
+        """Wait for the launch ``start`` queued: its RESULT records and its EngineStop."""
         if self._in_flight is None:
             raise RuntimeError("no launch is running")
         while True:
