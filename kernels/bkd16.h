@@ -7,7 +7,7 @@
 
 typedef Bkd16Node AccelNode;
 
-ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     __global const Bkd16Node *n = IMAGE_NODE(Bkd16Node, image, *ref);

@@ -9,7 +9,7 @@
 #define ACCEL_MAX_CHILDREN 2
 
 /* A B-KD node bounds only one axis, so rays start clipped to the scene box. */
-ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE uint accel_root(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
     clip_to_scene(image, p, near, far);
@@ -17,7 +17,7 @@ ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET
 }
 
 /* The step of a node along `axis` whose child c spans [b[2c], b[2c+1]] and is child[c]. */
-ALWAYS_INLINE int bkd_step(const RayPre p[PACKET], int axis, const float b[4], const uint child[2],
+ALWAYS_INLINE int bkd_step(RAY_PRE_SPACE const RayPre p[PACKET], int axis, const float b[4], const uint child[2],
                     uint *ref, float near[PACKET], float far[PACKET], StackEntry *pushed)
 {
     float n0[PACKET], f0[PACKET], n1[PACKET], f1[PACKET];

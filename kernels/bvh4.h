@@ -8,7 +8,7 @@
 
 typedef Bvh4Node AccelNode;
 
-ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     __global const Bvh4Node *n = IMAGE_NODE(Bvh4Node, image, *ref);

@@ -9,7 +9,7 @@
 typedef CbvhNode AccelNode;
 
 /* Child boxes are tested below the root, so the root's own box (the scene's) is tested here. */
-ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE uint accel_root(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
     clip_to_scene(image, p, near, far);
@@ -23,7 +23,7 @@ ALWAYS_INLINE uint cbvh_child_ref(uint ref, uint count)
          : count ? MAKE_LEAF_RANGE(ref, count) : MAKE_REF(REF_INNER, ref);
 }
 
-ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     __global const CbvhNode *n = IMAGE_NODE(CbvhNode, image, *ref);

@@ -20,7 +20,7 @@ ALWAYS_INLINE uint cwbvh_child_ref(__global const CwbvhNode *n, int c)
     return (meta >> 5) == 2u ? MAKE_REF(REF_INSTANCE, first) : MAKE_LEAF_RANGE(first, popcount(meta >> 5));
 }
 
-ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     __global const CwbvhNode *n = IMAGE_NODE(CwbvhNode, image, *ref);

@@ -138,12 +138,11 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, EngineSta
     const int file_prim = tri_load(machine->image, index, vert);
     for (int i = 0; i < 4; ++i) {
         if (!(thread->near[i] <= thread->far[i])) continue;
-        RayPre p = thread->pre[i];
         float t, u, v;
         COUNT(unit, TRIANGLE_TESTS)++;
         const uint base = thread->inst[i] ? image_instance(machine->image, thread->inst[i] - 1u)->prim_base : 0u;
         const int prim = (int)base + file_prim;
-        if (triangle_test(&p, vert[0], vert[1], vert[2], thread->tmin[i], MIN(thread->tmax[i], thread->best_t[i]), &t, &u, &v) &&
+        if (triangle_test(thread->pre + i, vert[0], vert[1], vert[2], thread->tmin[i], MIN(thread->tmax[i], thread->best_t[i]), &t, &u, &v) &&
             hit_better(t, prim, thread->best_t[i], thread->hit[i].prim)) {
             thread->hit[i] = (Hit){t, prim, u, v};
             thread->best_t[i] = t;

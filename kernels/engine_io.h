@@ -43,12 +43,11 @@ ALWAYS_INLINE void load_from_input(const Machine *machine, const Unit *unit, Eng
                                    __global EngineThread *thread, ulong now)
 {
     const uint n = MIN(4u, input_queue_size(state));
-    RayPre p[4];
     float near[4], far[4];
     for (uint k = 0; k < 4; ++k) {
         const QueueRay q = machine->ring[(state->ring_head + (k < n ? k : 0u)) % state->ring_slots];
         empty_lane(thread, k);
-        p[k] = ray_prepare(q.ray);
+        thread->pre[k] = ray_prepare(q.ray);
         thread->ray[k] = q.ray;
         thread->tmin[k] = q.ray.tmin;
         thread->tmax[k] = q.ray.tmax;
@@ -62,8 +61,8 @@ ALWAYS_INLINE void load_from_input(const Machine *machine, const Unit *unit, Eng
     const ulong arrived = input_queue_take(machine, unit, state, n, now);
     COUNT(unit, RAYS_LOADED) += n;
     COUNT(unit, THREADS_LOADED)++;
-    const uint ref = accel_root(machine->image, p, near, far);
-    for (uint k = 0; k < 4; ++k) { thread->pre[k] = p[k]; thread->near[k] = near[k]; thread->far[k] = far[k]; }
+    const uint ref = accel_root(machine->image, thread->pre, near, far);
+    for (uint k = 0; k < 4; ++k) { thread->near[k] = near[k]; thread->far[k] = far[k]; }
     thread_begin(thread, n, 0u, MAX(now + IO_LAT, arrived));
     thread->ref = ref;
     thread->state = !packet_active(near, far) ? THREAD_DONE : REF_KIND(ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;

@@ -10,6 +10,7 @@
 #if PACKET != 4
 #error "engine records are laid out for threads of 4 rays"
 #endif
+#define RAY_PRE_SPACE __global  /* see ray.h */
 #include "trav.h"
 
 typedef StackEntry EngineStackEntry;                                                  /* 36 B */

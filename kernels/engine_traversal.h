@@ -99,10 +99,8 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, EngineSta
     }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     *busy = NODE_CYCLES;
-    RayPre p[4];  /* read only for a node test: most passes that pop or miss do not need them */
-    for (int i = 0; i < 4; ++i) p[i] = thread->pre[i];
     StackEntry pushed[ACCEL_MAX_CHILDREN - 1];
-    const int n_children = accel_step(machine->image, p, &ref, near, far, pushed);
+    const int n_children = accel_step(machine->image, thread->pre, &ref, near, far, pushed);
     int n_push = MAX(n_children - 1, 0), go = n_children > 0;
 #if TREELETS && CROSSING_DEFER
     /* A child in another treelet is not entered: every ray it concerns keeps it on its own

@@ -10,13 +10,13 @@
 typedef NbvhNode AccelNode;
 
 /* The root node tests its own box, so rays start with their own [tmin, tmax]. */
-ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE uint accel_root(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
     return MAKE_REF(REF_INNER, image_header(image)->root);
 }
 
-ALWAYS_INLINE int accel_step(__global const uchar *image, const RayPre p[PACKET], uint *ref,
+ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
                       float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     __global const NbvhNode *n = IMAGE_NODE(NbvhNode, image, *ref);

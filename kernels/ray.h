@@ -22,6 +22,13 @@
  * so a ray that truly crosses a box is never culled by one ulp. */
 #define SLAB_FAR_GROW 1.00000036f
 
+/* The address space of the RayPre arrays the traversal steps and the triangle test read: the
+ * functional kernels keep them private; the engine reads them in place in its thread records
+ * (engine_layouts.h), where copying them out for every node test cost 3% of its instructions. */
+#ifndef RAY_PRE_SPACE
+#define RAY_PRE_SPACE
+#endif
+
 typedef struct {
     float org[3];
     float invd[3];
@@ -67,7 +74,7 @@ ALWAYS_INLINE float4 grow_far4(float4 t) { return t * SLAB_FAR_GROW; }
 ALWAYS_INLINE float8 grow_far8(float8 t) { return t * SLAB_FAR_GROW; }
 
 /* Clip [*near, *far] by the slab [lo, hi] along axis a. */
-ALWAYS_INLINE void slab_clip(const RayPre *p, int a, float lo, float hi, float *near, float *far)
+ALWAYS_INLINE void slab_clip(RAY_PRE_SPACE const RayPre *p, int a, float lo, float hi, float *near, float *far)
 {
     float t0 = (lo - p->org[a]) * p->invd[a];
     float t1 = (hi - p->org[a]) * p->invd[a];
@@ -86,12 +93,12 @@ ALWAYS_INLINE float far_to_hit(float far, float t)
 }
 
 /* Clip [*near, *far] by an axis-aligned box. */
-ALWAYS_INLINE void box_clip(const RayPre *p, const float lo[3], const float hi[3], float *near, float *far)
+ALWAYS_INLINE void box_clip(RAY_PRE_SPACE const RayPre *p, const float lo[3], const float hi[3], float *near, float *far)
 {
     for (int a = 0; a < 3; ++a) slab_clip(p, a, lo[a], hi[a], near, far);
 }
 
-ALWAYS_INLINE void box_clip_g(const RayPre *p, __global const float *lo, __global const float *hi,
+ALWAYS_INLINE void box_clip_g(RAY_PRE_SPACE const RayPre *p, __global const float *lo, __global const float *hi,
                        float *near, float *far)
 {
     for (int a = 0; a < 3; ++a) slab_clip(p, a, lo[a], hi[a], near, far);

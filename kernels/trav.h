@@ -105,7 +105,7 @@ ALWAYS_INLINE __global const ImageHeader *image_header(__global const uchar *ima
 
 /* Rays clipped to the scene box: the first test of the structures whose root's own box is no
  * node's (B-KD trees, and the BVHs that store children's boxes). */
-ALWAYS_INLINE void clip_to_scene(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE void clip_to_scene(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET],
                           float near[PACKET], float far[PACKET])
 {
     __global const ImageHeader *h = image_header(image);

@@ -11,7 +11,7 @@
 /* 1 if the ray hits the triangle of vertices v[0..2] within [tmin, tmax]; then *t, *u (weight
  * of v[1]), *v (weight of v[2]). The vertices are read in place, component kx, ky, kz of each:
  * the same operations as on copied vectors, without storing them to index them. */
-ALWAYS_INLINE int triangle_test(const RayPre *p, __global const float *v0, __global const float *v1,
+ALWAYS_INLINE int triangle_test(RAY_PRE_SPACE const RayPre *p, __global const float *v0, __global const float *v1,
                          __global const float *v2, float tmin, float tmax, float *t, float *u, float *v)
 {
     const int kx = p->kx, ky = p->ky, kz = p->kz;

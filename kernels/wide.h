@@ -15,7 +15,7 @@
 /* Rays start with their own [tmin, tmax]: the root's children's boxes hold every triangle, so
  * clipping to the scene box first would only cost a box test per ray (a ray that misses the
  * scene leaves at the root's slab test). */
-ALWAYS_INLINE uint accel_root(__global const uchar *image, const RayPre p[PACKET],
+ALWAYS_INLINE uint accel_root(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET],
                        float near[PACKET], float far[PACKET])
 {
     return MAKE_REF(REF_INNER, image_header(image)->root);
