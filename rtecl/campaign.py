@@ -283,11 +283,16 @@ def _client(cluster: str, jobs: int, echo):
     the scheduler at the address ``cluster``."""
     import logging
 
+    import dask
     from distributed import Client, LocalCluster
 
     if cluster == "local":
-        lc = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, env=dict(PIN_POCL),
-                          silence_logs=logging.ERROR, dashboard_address=":0")
+        # Dask's statistical profiler samples a worker's task thread every 10 ms; on a run that
+        # is one long numpy and OpenCL loop it cost 4-5% of the run's host time, for a profile
+        # nobody reads. The workers inherit this configuration through their nannies.
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            lc = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, env=dict(PIN_POCL),
+                              silence_logs=logging.ERROR, dashboard_address=":0")
         client = Client(lc)
     else:
         try:

@@ -91,6 +91,22 @@ def test_dask_scheduler_and_local_cluster_give_the_serial_records(capsys, tmp_pa
     assert len(a) == 16 and a == b == c
 
 
+def _worker_settings():
+    import dask
+
+    return dask.config.get("distributed.worker.profile.enabled"), {k: os.environ.get(k) for k in campaign.PIN_POCL}
+
+
+def test_local_cluster_workers_run_unprofiled_on_one_pocl_compute_unit():
+    client = campaign._client("local", 1, lambda line: None)
+    try:
+        assert list(client.run(_worker_settings).values()) == [(False, campaign.PIN_POCL)]
+    finally:
+        cluster = client.cluster
+        client.close()
+        cluster.close()
+
+
 def test_unreachable_scheduler_and_bad_address(capsys, tmp_path, monkeypatch):
     monkeypatch.setattr(campaign, "CONNECT_TIMEOUT_S", 2)
     code, _, err = run(capsys, *QUICK, "--cluster", "tcp://127.0.0.1:1", "--out", str(tmp_path))
