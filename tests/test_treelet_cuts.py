@@ -180,6 +180,20 @@ def test_two_level_image_keeps_its_bottom_trees(accel):
             assert np.isin(roots, tl.starts[:-1]).all()
 
 
+def test_a_partition_is_remembered_for_the_same_image_content():
+    from rtecl.accel import treelets
+
+    img = build(BUILTIN_SCENES["room"](0.02), "bkd")
+    first = partition(img, 4096, "cost")
+    same_content = type(img).from_bytes(img.to_bytes(), img.stats, dict(img.params))
+    assert partition(same_content, 4096, "cost") is first
+    assert partition(img, 4096, "cost", charge=0.5) is not first
+    treelets._RECENT.clear()
+    fresh = partition(img, 4096, "cost")
+    assert fresh is not first and fresh[0].to_bytes().tobytes() == first[0].to_bytes().tobytes()
+    assert np.array_equal(fresh[1].starts, first[1].starts) and fresh[1].count == first[1].count
+
+
 def test_bad_partition_arguments():
     img = build(BUILTIN_SCENES["tiny"](), "bkd")
     with pytest.raises(InputError, match="treelet partition 'best'.*cost, greedy, merged"):

@@ -19,7 +19,9 @@ each roots treelets of its own.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 
 import numpy as np
 
@@ -79,10 +81,30 @@ class Treelets:
                 "subtrees_mean": float(self.subtrees.mean())}
 
 
+#: Partitions this process made last, by image content and cut: the runs of a campaign worker
+#: come in groups of one structure (shaders, L2 on and off), and a cut of a 260k-triangle
+#: scene takes 0.6 s against 0.04 s to recognise its image. Two entries bound the memory held.
+_RECENT: collections.OrderedDict = collections.OrderedDict()
+_RECENT_KEEP = 2
+
+
 def partition(image: AccelImage, budget_bytes: int, method: str = "cost",
               charge: float = DEFAULT_CHARGE) -> tuple[AccelImage, Treelets]:
     """Cut ``image`` into treelets of at most ``budget_bytes`` by ``method`` (one of
-    ``PARTITIONS``); return the re-laid image and the partition."""
+    ``PARTITIONS``); return the re-laid image and the partition (both shared with later calls
+    for the same image and cut: read-only)."""
+    content = hashlib.blake2b(image.to_bytes().data, digest_size=16)
+    content.update(repr(sorted(image.params.items())).encode())
+    key = (content.digest(), budget_bytes, method, charge)
+    if key not in _RECENT:
+        _RECENT[key] = _partition(image, budget_bytes, method, charge)
+        while len(_RECENT) > _RECENT_KEEP:
+            _RECENT.popitem(last=False)
+    _RECENT.move_to_end(key)
+    return _RECENT[key]
+
+
+def _partition(image: AccelImage, budget_bytes: int, method: str, charge: float) -> tuple[AccelImage, Treelets]:
     if method not in PARTITIONS:
         raise InputError(f"treelet partition {method!r}: expected one of {', '.join(PARTITIONS)}")
     if not (isinstance(charge, (int, float)) and np.isfinite(charge) and charge >= 0):
