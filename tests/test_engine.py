@@ -459,3 +459,14 @@ def test_spawn_words_come_back_with_results_and_the_host_owes_what_the_engine_co
     assert (int(eng.state[0]["spawn_exact"]), int(eng.state[0]["spawn_bound"])) == (expect_exact, expect_bound)
     eng.shaded(results)
     assert int(eng.state[0]["spawn_exact"]) == int(eng.state[0]["spawn_bound"]) == 0
+
+
+def test_host_memory_is_kept_for_reuse_and_in_small_pages():
+    import platform
+
+    from rtecl.engine.hostmem import keep_host_memory
+
+    took = keep_host_memory()
+    if platform.libc_ver()[0] == "glibc":
+        assert took
+    assert np._core.multiarray._get_madvise_hugepage() is False

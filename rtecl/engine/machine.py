@@ -22,6 +22,7 @@ from rtecl.device import Runtime
 from rtecl.engine import counters
 from rtecl.engine import records as R
 from rtecl.engine.config import EngineConfig
+from rtecl.engine.hostmem import keep_host_memory
 from rtecl.errors import InputError, RteclError
 from rtecl.host.scheduler import SCHEDULERS
 
@@ -138,6 +139,7 @@ class Engine:
     def __init__(self, image: AccelImage, rt: Runtime, config: EngineConfig | None = None,
                  trace_capacity: int = 0, treelets: Treelets | None = None, pool_capacity: int = 0,
                  shade_eagerly: bool = False):
+        keep_host_memory()
         self.rt = rt
         self.config = cfg = config or EngineConfig()
         if cfg.treelets and treelets is None:
