@@ -131,6 +131,20 @@ ALWAYS_INLINE int outside_treelet(const Machine *machine, uint t, uint ref)
            (REF_INDEX(ref) < machine->treelet_start[t] || REF_INDEX(ref) >= machine->treelet_start[t + 1]);
 }
 
+/* Entries at the top of a queue record's stack prefetched (treelet_queue_pop): a loaded
+ * ray's run reads its stack from the top down. */
+#define PREFETCH_ENTRIES 4u
+
+/* A hint to the device running the simulator to fetch the `bytes` at p into its caches, one
+ * 64 B line at a time. OpenCL's prefetch() is a no-op in PoCL; clang's builtin reaches the
+ * CPU; other compilers get nothing. */
+#if defined(__clang__)
+#define HOST_PREFETCH(p, bytes) \
+    for (uint _at = 0; _at < (uint)(bytes); _at += 64u) __builtin_prefetch((__global const uchar *)(p) + _at)
+#else
+#define HOST_PREFETCH(p, bytes)
+#endif
+
 ALWAYS_INLINE __global TreeletEntry *record_stack(const Machine *machine, uint slot)
 {
     return machine->pool_stack + (ulong)slot * RECORD_STACK;
@@ -174,6 +188,16 @@ ALWAYS_INLINE uint treelet_queue_pop(const Machine *machine, const Unit *unit, E
     const uint slot = q->head;
     q->head = machine->pool[slot].next;
     q->size--;
+    /* For this simulator's own caches (no effect on the model): on a CPU, loading from a long
+     * queue waited on its records' lines more than on anything else (perf, with treelets). So
+     * each pop fetches ahead the top of the next record's stack (that record came in with the
+     * pop before) and the record after it. */
+    if (q->size) {
+        __global const TreeletRay *next = machine->pool + q->head;
+        const uint top = next->sp, from = top > PREFETCH_ENTRIES ? top - PREFETCH_ENTRIES : 0u;
+        HOST_PREFETCH(record_stack(machine, q->head) + from, (top - from) * sizeof(TreeletEntry));
+        if (q->size > 1u) HOST_PREFETCH(machine->pool + next->next, sizeof(TreeletRay));
+    }
     state->queued--;
     COUNT(unit, TREELET_RAYS_LOADED)++;
     memory_transfer(machine, QUEUE_POINTERS + t * 2u * POINTER_BYTES, POINTER_BYTES, now);
