@@ -135,10 +135,10 @@ ALWAYS_INLINE int outside_treelet(const Machine *machine, uint t, uint ref)
  * ray's run reads its stack from the top down. */
 #define PREFETCH_ENTRIES 4u
 
-/* A hint to the device running the simulator to fetch the `bytes` at p into its caches, one
- * 64 B line at a time. OpenCL's prefetch() is a no-op in PoCL; clang's builtin reaches the
- * CPU; other compilers get nothing. */
-#if defined(__clang__)
+/* A hint to the CPU running the simulator to fetch the `bytes` at p into its caches, one 64 B
+ * line at a time. OpenCL's prefetch() is a no-op in PoCL; clang's builtin reaches the CPU. A
+ * GPU (the host defines CPU_DEVICE only for CPUs) or another compiler gets nothing. */
+#if defined(CPU_DEVICE) && defined(__clang__)
 #define HOST_PREFETCH(p, bytes) \
     for (uint _at = 0; _at < (uint)(bytes); _at += 64u) __builtin_prefetch((__global const uchar *)(p) + _at)
 #else

@@ -89,6 +89,8 @@ class Runtime:
         # Correctly rounded division keeps the kernels bit-exact against the numpy references.
         opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt"]
         opts += [f"-D{k}={v}" for k, v in defines] + os.environ.get("RTECL_KERNEL_OPTIONS", "").split()
+        if self.device.type & cl.device_type.CPU:  # hints for the simulator's own caches (engine_queues.h)
+            opts.append("-DCPU_DEVICE=1")
         # Headers are not part of PyOpenCL's cache key: fold their text into the source so that
         # an edited header never reuses a stale binary.
         stamp = hashlib.sha256()
