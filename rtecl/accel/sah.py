@@ -1,10 +1,11 @@
 """Level-synchronous binned-SAH partitioning shared by the B-KD tree and both BVH builders.
 
 All nodes of one tree level are split at once with whole-array numpy operations: triangles are
-binned by centroid per (node, bin) for each axis, bin boxes are reduced with ``np.minimum.at``,
-swept with segmented running minima, and every node's triangles are partitioned in place inside
-the permutation ``order``, so that the leaves end up in depth-first left-to-right order. Python
-loops run once per level, never per node or triangle.
+binned by centroid per (node, bin) for each axis, the boxes of the non-empty bins are reduced
+with ``np.maximum.at`` over order-preserving integer keys and swept with segmented running
+minima, and every node's triangles are partitioned stably inside its range of the permutation
+``order``, so that the leaves end up in depth-first left-to-right order. Python loops run once
+per level, never per node or triangle.
 
 The builders differ only in their ``CostModel``: which box a child is charged with (its own box
 for a BVH; for the B-KD tree the parent's effective box clipped along the split axis, because
@@ -18,8 +19,6 @@ import dataclasses
 import numpy as np
 
 from rtecl.errors import InputError
-
-_LOW32 = np.int64(0xFFFFFFFF)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,13 +37,15 @@ class CostModel:
     traversal_cost: float
     intersection_cost: float
 
-    def charged(self, axis: int, parent_lo, parent_hi, lo, hi):
-        """The box (lo, hi) that the SAH charges a child with own box (lo, hi) along ``axis``."""
+    def charged(self, axis, parent_lo, parent_hi, lo, hi):
+        """The boxes (lo, hi) that the SAH charges children with own boxes (lo, hi) split along
+        ``axis`` (one per child)."""
         if not self.effective_boxes:
             return lo, hi
+        rows = np.arange(len(lo))
         clo, chi = parent_lo.copy(), parent_hi.copy()
-        clo[:, axis] = np.maximum(lo[:, axis], parent_lo[:, axis])
-        chi[:, axis] = np.minimum(hi[:, axis], parent_hi[:, axis])
+        clo[rows, axis] = np.maximum(lo[rows, axis], parent_lo[rows, axis])
+        chi[rows, axis] = np.minimum(hi[rows, axis], parent_hi[rows, axis])
         return clo, chi
 
 
@@ -136,7 +137,7 @@ class Tree:
 def surface_area(lo, hi) -> np.ndarray:
     """Surface areas of boxes (float64; empty boxes give inf or nan, the callers mask them)."""
     d = np.asarray(hi, np.float64) - lo
-    return 2.0 * (d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0])
+    return _area(d[:, 0], d[:, 1], d[:, 2])
 
 
 def build_tree(triangles: np.ndarray, model: CostModel, bins: int, on_level=None) -> Tree:
@@ -149,187 +150,275 @@ def build_tree(triangles: np.ndarray, model: CostModel, bins: int, on_level=None
     n_tris = len(triangles)
     if n_tris == 0:
         raise InputError("scene has no triangles to build an acceleration structure over")
-    tri_lo = triangles.min(axis=1)
-    tri_hi = triangles.max(axis=1)
-    # [lo, -hi] so that one minimum reduction gives a box; centroid of the triangle's box.
-    packed = np.concatenate([tri_lo, -tri_hi], axis=1)
-    box_keys = np.ascontiguousarray(_min_keys(packed).T)  # (6, T): lane-major, gathered per lane
-    cent = (tri_lo + tri_hi) * np.float32(0.5)
+    prims = _Prims.of(triangles)
     order = np.arange(n_tris, dtype=np.int64)
-
-    lo0, hi0 = tri_lo.min(axis=0, keepdims=True), tri_hi.max(axis=0, keepdims=True)
-    lvl = dict(first=np.zeros(1, np.int64), count=np.array([n_tris]), lo=lo0, hi=hi0,
-               elo=lo0, ehi=hi0)
-    pos = np.arange(n_tris) if n_tris >= 2 else np.zeros(0, np.int64)
-    levels, base = [], 0  # base: id of the current level's first node
-    while True:
-        first, count = lvl["first"], lvl["count"]
-        m = len(count)
-        lvl.update(depth=np.full(m, len(levels)), axis=np.zeros(m, np.int8),
-                   left=np.full(m, -1, np.int64), right=np.full(m, -1, np.int64))
-        open_ = np.flatnonzero(count >= 2)
+    lo0, hi0 = prims.lo.min(axis=0, keepdims=True), prims.hi.max(axis=0, keepdims=True)
+    front = _Front(dict(first=np.zeros(1, np.int64), count=np.array([n_tris]), lo=lo0, hi=hi0,
+                        elo=lo0, ehi=hi0), 0, np.arange(n_tris) if n_tris >= 2 else np.zeros(0, np.int64))
+    levels = []
+    while front is not None:
+        lvl, front = _split_level(prims, model, bins, front, order)
         levels.append(lvl)
-        if open_.size == 0:
-            _notify(on_level, count)
-            break
-        cnt = count[open_]
-        tri = order[pos]
-        seg = np.repeat(np.arange(open_.size), cnt)
-        seg_start = _excl_cumsum(cnt)
-        best, axis, best_bin, tri_bins = _best_splits(
-            tri, seg, seg_start, cnt, lvl["elo"][open_], lvl["ehi"][open_],
-            box_keys, cent, model, bins,
-        )
-        valid = np.isfinite(best)
-        area = surface_area(lvl["elo"][open_], lvl["ehi"][open_])
-        make_leaf = (
-            (cnt <= model.max_leaf_size) & (len(levels) > 1)
-            & (~valid | (model.intersection_cost * cnt * area
-                         <= model.traversal_cost * area + model.intersection_cost * best))
-        )
-        # No SAH split exists only when all centroids coincide: any axis is as good, take the
-        # longest side of the node's box.
-        extent = lvl["hi"][open_] - lvl["lo"][open_]
-        axis = np.where(valid, axis, np.argmax(extent, axis=1))
-        lvl["axis"][open_] = axis
-        split = ~make_leaf
-        leaf_here = np.ones(m, bool)
-        leaf_here[open_[split]] = False
-        _notify(on_level, count[leaf_here])
-        if not split.any():
-            break
+        _notify(on_level, lvl)
+    return _tree(order, levels)
 
-        # Partition the triangles of split nodes inside their ranges: left child first.
+
+def _notify(on_level, lvl: dict) -> None:
+    """Report the triangles that reached a leaf in a finished level."""
+    if on_level is not None:
+        on_level(int(lvl["count"][lvl["left"] < 0].sum()))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Prims:
+    """Per-triangle inputs of the partitioner, each lane contiguous so that a level gathers it
+    with one ``np.take``: own box, the box as [lo, -hi] rows (one minimum reduction gives a
+    box), its ``_min_keys`` lanes (6, T) and the box centroids' lanes (3, T)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    packed: np.ndarray
+    keys: np.ndarray
+    cent: np.ndarray
+
+    @staticmethod
+    def of(triangles: np.ndarray) -> "_Prims":
+        lo, hi = triangles.min(axis=1), triangles.max(axis=1)
+        packed = np.concatenate([lo, -hi], axis=1)
+        keys = np.ascontiguousarray(_min_keys(packed).T)
+        cent = np.ascontiguousarray(((lo + hi) * np.float32(0.5)).T)
+        return _Prims(lo, hi, packed, keys, cent)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Front:
+    """The nodes of one level before they are split: per node ``first``, ``count``, ``lo``,
+    ``hi``, ``elo``, ``ehi`` (``Tree``'s fields), the level's depth, and ``tri``: the triangles of
+    its nodes of two or more triangles, node by node in their ``order`` order."""
+
+    nodes: dict
+    depth: int
+    tri: np.ndarray
+
+
+def _split_level(prims: _Prims, model: CostModel, bins: int, front: _Front, order: np.ndarray):
+    """Split the nodes of ``front``: (the level's finished nodes, the next level's front or
+    None). Writes the triangles of the level's leaves into ``order``.
+
+    A finished level's ``left``/``right`` number children within the next level (2k, 2k + 1 for
+    its k-th split node); ``_tree`` makes them node ids.
+    """
+    nodes, tri = front.nodes, front.tri
+    first, count = nodes["first"], nodes["count"]
+    m = len(count)
+    lvl = {**nodes, "depth": np.full(m, front.depth), "axis": np.zeros(m, np.int8),
+           "left": np.full(m, -1, np.int64), "right": np.full(m, -1, np.int64)}
+    open_ = np.flatnonzero(count >= 2)
+    if open_.size == 0:
+        return lvl, None
+    cnt = count[open_]
+    seg = np.repeat(np.arange(open_.size), cnt)
+    seg_start = _excl_cumsum(cnt)
+    elo, ehi = nodes["elo"][open_], nodes["ehi"][open_]
+    best, axis, best_key, tri_keys = _best_splits(tri, seg_start, cnt, elo, ehi, prims, model, bins)
+    valid = np.isfinite(best)
+    area = surface_area(elo, ehi)
+    make_leaf = (
+        (cnt <= model.max_leaf_size) & (front.depth > 0)
+        & (~valid | (model.intersection_cost * cnt * area
+                     <= model.traversal_cost * area + model.intersection_cost * best))
+    )
+    # No SAH split exists only when all centroids coincide: any axis is as good, take the
+    # longest side of the node's box.
+    extent = nodes["hi"][open_] - nodes["lo"][open_]
+    axis = np.where(valid, axis, np.argmax(extent, axis=1))
+    lvl["axis"][open_] = axis
+    split = ~make_leaf
+    # Leaf nodes keep the order their parent's partition left their triangles in.
+    if make_leaf.any():
+        done = np.repeat(make_leaf, cnt)
+        order[(np.repeat(first[open_] - seg_start, cnt) + np.arange(tri.size))[done]] = tri[done]
+    if not split.any():
+        return lvl, None
+
+    # Partition the triangles of split nodes inside their ranges, stably: left child first.
+    side = np.take(tri_keys, axis[seg] * tri.size + np.arange(tri.size))
+    goes_left = side <= best_key[seg]
+    if not valid.all():  # the coinciding-centroid nodes split at the middle of their range
+        median = ~valid[seg]
         rank = np.arange(tri.size) - seg_start[seg]
-        side_bin = tri_bins[axis[seg], np.arange(tri.size)]
-        goes_left = np.where(valid[seg], side_bin <= best_bin[seg], rank < cnt[seg] // 2)
+        goes_left[median] = (rank < cnt[seg] // 2)[median]
+    ks = np.flatnonzero(split)
+    if ks.size < open_.size:
         keep = split[seg]
-        tri, seg, pos, goes_left = tri[keep], seg[keep], pos[keep], goes_left[keep]
-        n_left = np.bincount(seg, weights=goes_left, minlength=open_.size).astype(np.int64)
-        local = np.where(
-            goes_left,
-            _segment_rank(goes_left, seg),
-            n_left[seg] + _segment_rank(~goes_left, seg),
-        )
-        node_first = first[open_]
-        order[node_first[seg] + local] = tri
+        tri, goes_left = tri[keep], goes_left[keep]
+    half = 2 * np.repeat(np.arange(ks.size), cnt[ks]) + ~goes_left
+    tri = tri[np.argsort(half, kind="stable")]
+    c_count = np.bincount(half, minlength=2 * ks.size)
+    node_first = first[open_[ks]]
+    c_first = np.stack([node_first, node_first + c_count[0::2]], axis=1).reshape(-1)
 
-        # Children of split node k get ids base + 2k (left) and base + 2k + 1 (right).
-        parents = open_[split]
-        ks = np.flatnonzero(split)
-        lvl["left"][parents] = base + m + 2 * np.arange(ks.size)
-        lvl["right"][parents] = lvl["left"][parents] + 1
-        base += m
-        c_first = np.stack([node_first[ks], node_first[ks] + n_left[ks]], axis=1).reshape(-1)
-        c_count = np.stack([n_left[ks], cnt[ks] - n_left[ks]], axis=1).reshape(-1)
-        box = np.minimum.reduceat(packed[order[pos]], _excl_cumsum(c_count), axis=0)
-        c_lo, c_hi = box[:, :3], -box[:, 3:]
-        c_axis = np.repeat(axis[ks], 2)
-        plo = np.repeat(lvl["elo"][parents], 2, axis=0)
-        phi = np.repeat(lvl["ehi"][parents], 2, axis=0)
-        c_elo, c_ehi = np.empty_like(c_lo), np.empty_like(c_hi)
-        for a in range(3):
-            sel = c_axis == a
-            c_elo[sel], c_ehi[sel] = model.charged(a, plo[sel], phi[sel], c_lo[sel], c_hi[sel])
-        pos = pos[np.repeat(c_count >= 2, c_count)]
-        lvl = dict(first=c_first, count=c_count, lo=c_lo, hi=c_hi, elo=c_elo, ehi=c_ehi)
+    # Children of the k-th split node are the next level's nodes 2k (left) and 2k + 1 (right).
+    parents = open_[ks]
+    lvl["left"][parents] = 2 * np.arange(ks.size)
+    lvl["right"][parents] = lvl["left"][parents] + 1
+    box = np.minimum.reduceat(np.take(prims.packed, tri, axis=0), _excl_cumsum(c_count), axis=0)
+    c_lo, c_hi = box[:, :3], -box[:, 3:]
+    c_elo, c_ehi = model.charged(np.repeat(axis[ks], 2), np.repeat(nodes["elo"][parents], 2, axis=0),
+                                 np.repeat(nodes["ehi"][parents], 2, axis=0), c_lo, c_hi)
+    single = c_count == 1
+    if single.any():
+        alone = np.repeat(single, c_count)
+        order[c_first[single]] = tri[alone]
+        tri = tri[~alone]
+    children = dict(first=c_first, count=c_count, lo=c_lo, hi=c_hi, elo=c_elo, ehi=c_ehi)
+    return lvl, _Front(children, front.depth + 1, tri)
 
-    cat = {k: np.concatenate([lv[k] for lv in levels]) for k in levels[0]}
+
+def _tree(order: np.ndarray, levels: list[dict]) -> Tree:
+    """The Tree of finished levels (``_split_level``): child numbers become node ids."""
     level_start = _excl_cumsum(np.array([len(lv["count"]) for lv in levels]), total=True)
+    cat = {k: np.concatenate([lv[k] for lv in levels]) for k in levels[0]}
+    for side in ("left", "right"):
+        kids = cat[side]
+        inner = kids >= 0
+        kids[inner] += level_start[cat["depth"][inner] + 1]
     return Tree(order=order, left=cat["left"], right=cat["right"], first=cat["first"],
                 count=cat["count"], lo=cat["lo"], hi=cat["hi"], elo=cat["elo"], ehi=cat["ehi"],
                 axis=cat["axis"], depth=cat["depth"], level_start=level_start)
 
 
-def _best_splits(tri, seg, seg_start, cnt, elo, ehi, box_keys, cent, model, bins):
+def _best_splits(tri, seg_start, cnt, elo, ehi, prims: _Prims, model: CostModel, bins: int):
     """Best binned-SAH split of every open node over all three axes.
 
     Returns per node the charged cost sum A(L)*n(L) + A(R)*n(R) (inf where no split exists),
-    the axis, the last bin of the left child, and every triangle's bin per axis (3, n).
-    A node of n triangles gets min(bins, n) bins, so a level never holds more bins than
-    triangles however many small nodes it has.
+    the axis, the last bin of the left child, and every triangle's bin per axis (3, n); bins are
+    numbered across the level (a node's bins follow the previous node's), so one comparison with
+    the node's last left bin sorts a triangle. A node of n triangles gets min(bins, n) bins, so
+    a level never holds more bins than triangles however many small nodes it has.
     """
-    c = cent[tri]
-    cmin = np.minimum.reduceat(c, seg_start, axis=0).astype(np.float64)
-    cext = np.maximum.reduceat(c, seg_start, axis=0) - cmin
+    c = np.take(prims.cent, tri, axis=1)
+    # Bins depend on these extremes' values only (a -0.0 for a 0.0 bins alike), so they may be
+    # reduced lane by lane; the children's boxes, which the tree keeps, are reduced row by row.
+    cmin = np.minimum.reduceat(c, seg_start, axis=1).astype(np.float64)
+    cext = np.maximum.reduceat(c, seg_start, axis=1) - cmin
     nb = np.minimum(cnt, bins)
     boff = _excl_cumsum(nb)
     n_bins = int(nb.sum())
     bseg = np.repeat(np.arange(cnt.size), nb)
-    box = box_keys[:, tri]  # (6, n): a lane per row
-    plo, phi = elo[bseg], ehi[bseg]
+    box = np.take(prims.keys, tri, axis=1)  # (6, n): a lane per row
+    charge = _Charge(model, elo, ehi)
+    tri_first_bin = np.repeat(boff, cnt)
+    tri_last_bin = np.repeat(boff + nb - 1, cnt)
     best = np.full(cnt.size, np.inf)
     best_axis = np.zeros(cnt.size, np.int64)
-    best_bin = np.zeros(cnt.size, np.int64)
-    tri_bins = np.empty((3, tri.size), np.int64)
+    best_key = np.zeros(cnt.size, np.int64)
+    tri_keys = np.empty((3, tri.size), np.int64)
     for a in range(3):
-        scale = np.divide(nb, cext[:, a], out=np.zeros(cnt.size), where=cext[:, a] > 0)
-        b = ((c[:, a] - cmin[seg, a]) * scale[seg]).astype(np.int64)
-        np.minimum(b, nb[seg] - 1, out=b)
-        tri_bins[a] = b
-        key = boff[seg] + b
+        scale = np.divide(nb, cext[a], out=np.zeros(cnt.size), where=cext[a] > 0)
+        t = c[a] - np.repeat(cmin[a], cnt)
+        t *= np.repeat(scale, cnt)
+        key = tri_keys[a]
+        np.copyto(key, t, casting="unsafe")  # truncation, as astype
+        key += tri_first_bin
+        np.minimum(key, tri_last_bin, out=key)
         n_in = np.bincount(key, minlength=n_bins)
-        # One 1-D maximum.at per lane: numpy's fast path, 2.5x the 2-D scatter.
-        bin_keys = np.zeros((6, n_bins), np.int64)
-        for lane in range(6):
-            np.maximum.at(bin_keys[lane], key, box[lane])
-        left = _segment_running_min(bin_keys, bseg).T
-        # Candidate j puts bins ..j left and j+1.. right; the right box of j is the suffix at j+1.
-        right = np.empty_like(left)
-        right[:-1] = _segment_running_min(bin_keys[:, ::-1], bseg[-1] - bseg[::-1])[:, ::-1].T[1:]
-        right[-1] = np.inf
-        running = np.cumsum(n_in)
-        n_left = running - np.repeat(running[boff] - n_in[boff], nb)
-        n_right = cnt[bseg] - n_left
+        # Only the non-empty bins are candidates (most deep bins are empty): an empty bin's
+        # candidate has the very boxes and counts of the previous non-empty bin's in its node,
+        # or none on its left, so it never is a node's first cheapest.
+        used = np.flatnonzero(n_in)
+        seg = bseg[used]
+        # Only the lanes that the charged box takes from the child's own box: its axis' pair
+        # when the cost model charges effective boxes, else all six.
+        lanes = (a, a + 3) if model.effective_boxes else tuple(range(6))
+        bin_keys = np.zeros((len(lanes), used.size), np.uint32)
+        used_key = (np.cumsum(n_in > 0) - 1)[key]
+        for row, lane in zip(bin_keys, lanes):
+            np.maximum.at(row, used_key, box[lane])
+        n_left = np.cumsum(n_in[used]) - seg_start[seg]
+        n_right = cnt[seg] - n_left
         with np.errstate(invalid="ignore", over="ignore"):
-            area_l = surface_area(*model.charged(a, plo, phi, left[:, :3], -left[:, 3:]))
-            area_r = surface_area(*model.charged(a, plo, phi, right[:, :3], -right[:, 3:]))
+            area_l = charge.areas(a, seg, _sweep(bin_keys, seg, False))
+            # Candidate j puts bins ..j left and j+1.. right: the right box of j is the suffix
+            # at j + 1 (the last bin's is masked below).
+            area_r = np.empty(used.size)
+            area_r[:-1] = charge.areas(a, seg, _sweep(bin_keys, seg, True))[1:]
+            area_r[-1] = np.inf
             cost = area_l * n_left + area_r * n_right
-        cost[(n_left == 0) | (n_right == 0)] = np.inf
-        node_best = np.minimum.reduceat(cost, boff)
+        cost[n_right == 0] = np.inf  # a node's last bin: every used bin has a triangle on its left
+        starts = np.searchsorted(used, boff)
+        node_best = np.minimum.reduceat(cost, starts)
         first_best = np.minimum.reduceat(
-            np.where(cost == node_best[bseg], np.arange(n_bins), n_bins), boff
+            np.where(cost == node_best[seg], np.arange(used.size), used.size), starts
         )
         better = node_best < best
         best[better] = node_best[better]
         best_axis[better] = a
-        best_bin[better] = (first_best - boff)[better]
-    return best, best_axis, best_bin, tri_bins
+        best_key[better] = used[first_best[better]]
+    return best, best_axis, best_key, tri_keys
 
 
-def _segment_running_min(keys: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """Running minimum along each lane (row) of ``keys`` (k, B) from ``_min_keys``, restarting
-    where the nondecreasing ``seg`` changes; returned as float32 (k, B).
+def _sweep(bin_keys: np.ndarray, seg: np.ndarray, backward: bool) -> np.ndarray:
+    """Per lane of ``bin_keys`` (k, B) from ``_min_keys``, the running minimum within each run of
+    the nondecreasing ``seg`` (a node's bins), from its first bin (or, ``backward``, its last) up
+    to every bin, as float32.
 
-    numpy has no segmented accumulate; putting the segment number above the 32 key bits lets one
-    ``maximum.accumulate`` do it exactly (along rows: contiguous).
+    numpy has no segmented accumulate: segment numbers above the 32 key bits let one
+    ``maximum.accumulate`` restart per segment; backward they count down the segments.
     """
-    acc = np.maximum.accumulate((seg.astype(np.int64) << 32) | keys, axis=1)
+    high = (seg[-1] - seg) if backward else seg
+    acc = (high.astype(np.uint64) << np.uint64(32)) | bin_keys
+    run = acc[:, ::-1] if backward else acc
+    np.maximum.accumulate(run, axis=1, out=run)
     return _from_min_keys(acc.astype(np.uint32))  # the cast keeps the low 32 bits
 
 
+class _Charge:
+    """The surface areas that a cost model charges children of one level's nodes with."""
+
+    def __init__(self, model: CostModel, elo, ehi):
+        self.model, self.elo, self.ehi = model, elo, ehi
+        self._extent = None
+
+    def areas(self, axis: int, seg: np.ndarray, swept: np.ndarray) -> np.ndarray:
+        """Surface areas (float64) of the swept boxes of children split along ``axis`` of the
+        nodes ``seg``; ``swept`` holds the [lo, -hi] lanes of the child's own box that the model
+        charges: all six, or for effective boxes the axis' two."""
+        if not self.model.effective_boxes:
+            lo, hi = swept[:3], -swept[3:]
+            return _area(*(hi[k].astype(np.float64) - lo[k] for k in range(3)))
+        # The charged box is the parent's, clipped along the axis to the child's interval.
+        lo = np.maximum(swept[0], self.elo[:, axis][seg])
+        hi = np.minimum(-swept[1], self.ehi[:, axis][seg])
+        if self._extent is None:
+            self._extent = np.ascontiguousarray((np.asarray(self.ehi, np.float64) - self.elo).T)
+        d = [hi.astype(np.float64) - lo if k == axis else self._extent[k][seg] for k in range(3)]
+        return _area(*d)
+
+
+def _area(dx, dy, dz):
+    """Surface area of boxes from their extents, in the one order of operations every caller
+    shares (the partitioner compares areas computed in different places exactly)."""
+    return 2.0 * (dx * dy + dy * dz + dz * dx)
+
+
 def _min_keys(v: np.ndarray) -> np.ndarray:
-    """float32 -> int64 in 0..2**32-1 that is larger where the float is smaller (exact)."""
+    """float32 -> uint32 that is larger where the float is smaller (exact)."""
     b = v.view(np.uint32)
     # IEEE sign-magnitude to an order-preserving code: flip all bits of negatives, the sign of
     # positives; then complement so that the minimum becomes a maximum.
     sortable = b ^ ((np.uint32(0) - (b >> np.uint32(31))) | np.uint32(0x80000000))
-    return (~sortable).astype(np.int64)
+    return ~sortable
 
 
 def _from_min_keys(k: np.ndarray) -> np.ndarray:
     """Inverse of ``_min_keys`` on uint32 keys; key 0 (an empty bin) gives nan, callers mask it."""
-    u = ~k
-    return (u ^ (((u >> np.uint32(31)) - np.uint32(1)) | np.uint32(0x80000000))).view(np.float32)
-
-
-def _segment_rank(flag: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """Per element, how many flagged elements precede it in its segment (seg grouped)."""
-    f = flag.astype(np.int64)
-    before = np.cumsum(f) - f
-    starts = np.r_[True, seg[1:] != seg[:-1]]
-    seg_first = np.maximum.accumulate(np.where(starts, np.arange(seg.size), 0))
-    return before - before[seg_first]
+    # A key below 2**31 is a float of sign 0 with its 31 low bits flipped; above, the float itself.
+    flip = k >> np.uint32(31)
+    flip -= np.uint32(1)
+    flip &= np.uint32(0x7FFFFFFF)
+    flip ^= k
+    return flip.view(np.float32)
 
 
 def _excl_cumsum(a: np.ndarray, total: bool = False) -> np.ndarray:
@@ -337,8 +426,3 @@ def _excl_cumsum(a: np.ndarray, total: bool = False) -> np.ndarray:
     out = np.zeros(len(a) + 1, np.int64)
     np.cumsum(a, out=out[1:])
     return out if total else out[:-1]
-
-
-def _notify(on_level, leaf_counts: np.ndarray) -> None:
-    if on_level is not None:
-        on_level(int(leaf_counts.sum()))
