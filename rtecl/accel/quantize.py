@@ -19,9 +19,9 @@ TOP = 255
 _LOW_BITS = np.uint32(~np.uint32(L.Bkd16Frame.BASE_MASK))
 
 
-def _point(origin, q, exponent):
+def _point(origin, q, step):
     with np.errstate(over="ignore"):  # the largest steps overflow to inf, which still bounds
-        return L.grid_point(origin, q, L.grid_step(exponent))
+        return L.grid_point(origin, q, step)
 
 
 def exponents(origin: np.ndarray, top: np.ndarray) -> np.ndarray:
@@ -31,7 +31,7 @@ def exponents(origin: np.ndarray, top: np.ndarray) -> np.ndarray:
     hi = np.full(np.shape(origin), 254, np.int64)
     while np.any(lo < hi):
         mid = (lo + hi) // 2
-        ok = _point(origin, TOP, mid) >= top
+        ok = _point(origin, TOP, L.grid_step(mid)) >= top
         hi = np.where(ok, mid, hi)
         lo = np.where(ok, lo, mid + 1)
     return lo
@@ -39,26 +39,32 @@ def exponents(origin: np.ndarray, top: np.ndarray) -> np.ndarray:
 
 def round_down(origin, exponent, value) -> np.ndarray:
     """The largest grid point q with point(q) <= value (origin <= value)."""
-    lo = np.zeros(np.shape(value), np.int64)
-    hi = np.full(np.shape(value), TOP, np.int64)
-    while np.any(lo < hi):
-        mid = (lo + hi + 1) // 2
-        ok = _point(origin, mid, exponent) <= value
-        lo = np.where(ok, mid, lo)
-        hi = np.where(ok, hi, mid - 1)
-    return lo.astype(np.uint8)
+    origin, step, value = _full(origin, L.grid_step(exponent), value)
+    q = np.zeros(value.shape, np.float32)
+    for bit in _BITS:
+        q += bit * (_point(origin, q + bit, step) <= value)
+    return q.astype(np.uint8)
 
 
 def round_up(origin, exponent, value) -> np.ndarray:
     """The smallest grid point q with point(q) >= value (point(TOP) >= value)."""
-    lo = np.zeros(np.shape(value), np.int64)
-    hi = np.full(np.shape(value), TOP, np.int64)
-    while np.any(lo < hi):
-        mid = (lo + hi) // 2
-        ok = _point(origin, mid, exponent) >= value
-        hi = np.where(ok, mid, hi)
-        lo = np.where(ok, lo, mid + 1)
-    return lo.astype(np.uint8)
+    origin, step, value = _full(origin, L.grid_step(exponent), value)
+    q = np.full(value.shape, TOP, np.float32)
+    for bit in _BITS:
+        q -= bit * (_point(origin, q - bit, step) >= value)
+    return q.astype(np.uint8)
+
+
+#: Bisecting the 256 grid points decides one bit of q per round, from the top: the same tests
+#: as halving 0..255 and updating the ends, without a conditional select (costly on a random
+#: mask) or integer division. Whole numbers to 255 are exact in float32, the type of q anyway.
+_BITS = [np.float32(1 << k) for k in range(7, -1, -1)]
+
+
+def _full(*arrays):
+    """``arrays`` broadcast to one shape and made contiguous: a pass over broadcast operands
+    runs short inner loops (a box's three axes), over contiguous ones one long loop."""
+    return [np.ascontiguousarray(a) for a in np.broadcast_arrays(*arrays)]
 
 
 def truncated_base(x: np.ndarray) -> np.ndarray:
