@@ -201,16 +201,17 @@ def build_tree(triangles: np.ndarray, model: CostModel, bins: int, on_level=None
     return _tree(order, _grow(prims, model, bins, front, order, on_level, processes))
 
 
-def _grow(prims, model, bins, front, order, on_level=None, processes: int = 1) -> list[dict]:
-    """The finished levels of ``front``'s subtrees (``_split_level``), down to their leaves;
-    over ``processes`` processes from the first level that ``_parts`` can cut."""
+def _grow(prims, model, bins, front, order, on_level=None, processes: int = 1) -> list[list[dict]]:
+    """The finished levels of ``front``'s subtrees (``_split_level``), down to their leaves, each
+    level as the list of its pieces (one, or one per part of a cut front, in node order); over
+    ``processes`` processes from the first level that ``_parts`` can cut."""
     levels = []
     while front is not None:
         parts = _parts(front, processes) if processes > 1 else None
         if parts:
             return levels + _grow_parts(prims, model, bins, parts, order, on_level)
         lvl, front = _split_level(prims, model, bins, front, order)
-        levels.append(lvl)
+        levels.append([lvl])
         _notify(on_level, lvl)
     return levels
 
@@ -235,7 +236,7 @@ def _parts(front, n: int) -> list | None:
             for a, b, t, u in zip(node_bounds[:-1], node_bounds[1:], bounds[:-1], bounds[1:])]
 
 
-def _grow_parts(prims, model, bins, parts, order, on_level) -> list[dict]:
+def _grow_parts(prims, model, bins, parts, order, on_level) -> list[list[dict]]:
     """The finished levels of ``parts`` (``_parts``), the first grown here, each other one in a
     forked child, merged level by level; the children's ranges of ``order`` are copied back."""
     def grown(part, lo, hi):
@@ -249,28 +250,28 @@ def _grow_parts(prims, model, bins, parts, order, on_level) -> list[dict]:
         grown_parts = [_grow(prims, model, bins, parts[0], order, on_level)]
         for child, (lo, hi) in zip(children, ranges):
             levels, order[lo:hi] = child.result()
-            for lvl in levels:
+            for (lvl,) in levels:
                 _notify(on_level, lvl)
             grown_parts.append(levels)
     return _merged(grown_parts)
 
 
-def _merged(parts: list[list[dict]]) -> list[dict]:
+def _merged(parts: list[list[list[dict]]]) -> list[list[dict]]:
     """Finished levels of contiguous parts of one front as the levels of the whole: level by
-    level, each part's nodes after the previous parts', its child numbers shifted past theirs."""
+    level, each part's pieces after the previous parts', its child numbers shifted past theirs
+    (``_tree`` concatenates the pieces once, for all levels)."""
     merged = []
     for d in range(max(map(len, parts))):
         pieces, shift = [], 0
         for levels in parts:
-            if d < len(levels):
-                lvl = levels[d]
+            for lvl in levels[d] if d < len(levels) else ():
                 if shift:
                     lvl = {**lvl, **{side: np.where(lvl[side] >= 0, lvl[side] + shift, -1)
                                      for side in ("left", "right")}}
                 pieces.append(lvl)
             if d + 1 < len(levels):
-                shift += len(levels[d + 1]["count"])
-        merged.append({k: np.concatenate([p[k] for p in pieces]) for k in pieces[0]})
+                shift += sum(len(lvl["count"]) for lvl in levels[d + 1])
+        merged.append(pieces)
     return merged
 
 
@@ -294,7 +295,10 @@ class _Prims:
 
     @staticmethod
     def of(triangles: np.ndarray) -> "_Prims":
-        lo, hi = triangles.min(axis=1), triangles.max(axis=1)
+        # The corners' reduction written out: the same operations in the same order as
+        # min(axis=1), which runs 3-element inner loops and takes 4x as long.
+        v0, v1, v2 = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+        lo, hi = np.minimum(np.minimum(v0, v1), v2), np.maximum(np.maximum(v0, v1), v2)
         packed = np.concatenate([lo, -hi], axis=1)
         keys = np.ascontiguousarray(_min_keys(packed).T)
         cent = np.ascontiguousarray(((lo + hi) * np.float32(0.5)).T)
@@ -386,10 +390,12 @@ def _split_level(prims: _Prims, model: CostModel, bins: int, front: _Front, orde
     return lvl, _Front(children, front.depth + 1, tri)
 
 
-def _tree(order: np.ndarray, levels: list[dict]) -> Tree:
-    """The Tree of finished levels (``_split_level``): child numbers become node ids."""
-    level_start = _excl_cumsum(np.array([len(lv["count"]) for lv in levels]), total=True)
-    cat = {k: np.concatenate([lv[k] for lv in levels]) for k in levels[0]}
+def _tree(order: np.ndarray, levels: list[list[dict]]) -> Tree:
+    """The Tree of finished levels (``_grow``): child numbers become node ids."""
+    sizes = [sum(len(p["count"]) for p in lv) for lv in levels]
+    level_start = _excl_cumsum(np.array(sizes), total=True)
+    pieces = [p for lv in levels for p in lv]
+    cat = {k: np.concatenate([p[k] for p in pieces]) for k in pieces[0]}
     for side in ("left", "right"):
         kids = cat[side]
         inner = kids >= 0
