@@ -78,6 +78,20 @@ def test_a_failing_worker_raises_in_the_caller(forest, fork_any_size, monkeypatc
         os.waitpid(workers[0], os.WNOHANG)  # reaped: no zombie left behind
 
 
+def test_without_a_fork_to_spare_the_caller_grows_every_part(forest, fork_any_size, monkeypatch):
+    model = sah.CostModel(False, 4, 1.0, 1.0)
+    one = _fields(sah.build_tree(forest.triangles, model, 32, processes=1))
+
+    def no_fork():
+        raise BlockingIOError("fork: resource temporarily unavailable")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    reached = []
+    other = _fields(sah.build_tree(forest.triangles, model, 32, on_level=reached.append, processes=2))
+    assert all(np.array_equal(one[name], other[name]) for name in one)
+    assert sum(reached) == forest.triangle_count
+
+
 def test_process_count_default_and_documented(monkeypatch):
     monkeypatch.delenv(sah.PROCESSES_ENV, raising=False)
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

@@ -23,12 +23,23 @@ def available() -> bool:
 class Forked:
     """``fn()`` running in a forked child; ``result()`` waits for its value (or raises its
     exception), ``cancel()`` kills it. Use as a context manager so that the child never
-    outlives the caller's interest in it."""
+    outlives the caller's interest in it. Where no child can be forked (a process or memory
+    limit), ``fn`` runs in the caller when ``result()`` is asked for: the same value, later."""
 
     def __init__(self, fn):
-        read, write = os.pipe()
-        self.pid = os.fork()
-        if self.pid == 0:  # the child: never returns into the caller's frames
+        self.pid = self._read = None
+        self._fn = fn
+        try:
+            read, write = os.pipe()
+        except OSError:
+            return
+        try:
+            pid = os.fork()
+        except OSError:
+            os.close(read)
+            os.close(write)
+            return
+        if pid == 0:  # the child: never returns into the caller's frames
             status = 1
             try:
                 os.close(read)
@@ -42,10 +53,13 @@ class Forked:
             finally:
                 os._exit(status)
         os.close(write)
-        self._read = read
+        self.pid, self._read, self._fn = pid, read, None
 
     def result(self):
         """The child's return value; its exception if it raised one."""
+        if self._fn is not None:
+            fn, self._fn = self._fn, None
+            return fn()
         with os.fdopen(self._read, "rb") as f:
             payload = f.read()
         self._read = None

@@ -160,7 +160,7 @@ _IMBALANCE = 1 / 8
 
 def build_processes() -> int:
     """Processes per build: ``$RTECL_BUILD_PROCESSES``, else 2 where this process may run on
-    two or more CPUs (1 otherwise, and wherever the platform cannot fork)."""
+    two or more CPUs, else 1 (``build_tree`` stays in one where the platform cannot fork)."""
     env = os.environ.get(PROCESSES_ENV)
     if env:
         try:
