@@ -464,7 +464,7 @@ def test_spawn_words_come_back_with_results_and_the_host_owes_what_the_engine_co
 def test_host_memory_is_kept_for_reuse_and_in_small_pages():
     import platform
 
-    from rtecl.engine.hostmem import keep_host_memory
+    from rtecl.hostmem import keep_host_memory
 
     took = keep_host_memory()
     if platform.libc_ver()[0] == "glibc":

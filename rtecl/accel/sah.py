@@ -28,6 +28,7 @@ import numpy as np
 
 from rtecl.accel import forked
 from rtecl.errors import InputError
+from rtecl.hostmem import keep_host_memory
 
 
 @dataclasses.dataclass(frozen=True)
@@ -195,6 +196,8 @@ def build_tree(triangles: np.ndarray, model: CostModel, bins: int, on_level=None
     lo0, hi0 = prims.lo.min(axis=0, keepdims=True), prims.hi.max(axis=0, keepdims=True)
     front = _Front(dict(first=np.zeros(1, np.int64), count=np.array([n_tris]), lo=lo0, hi=hi0,
                         elo=lo0, ehi=hi0), 0, np.arange(n_tris) if n_tris >= 2 else np.zeros(0, np.int64))
+    # Each level makes and drops arrays of a few MB: kept for reuse, not faulted in anew.
+    keep_host_memory()
     processes = processes or build_processes()
     if n_tris < FORK_MIN_TRIANGLES or not forked.available():
         processes = 1

@@ -22,9 +22,9 @@ from rtecl.device import Runtime
 from rtecl.engine import counters
 from rtecl.engine import records as R
 from rtecl.engine.config import EngineConfig
-from rtecl.engine.hostmem import keep_host_memory
 from rtecl.errors import InputError, RteclError
 from rtecl.host.scheduler import SCHEDULERS
+from rtecl.hostmem import keep_host_memory
 
 
 class EngineStackOverflow(RteclError):

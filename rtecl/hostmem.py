@@ -1,13 +1,16 @@
-"""Host memory settings for a frame's short-lived large arrays.
+"""Host memory settings for short-lived large arrays: a frame's per launch, a build's per level.
 
 A frame's host side makes tens of megabytes of arrays per launch (the AO records of a launch's
-primary hits, read-back results) and drops them a launch later. By default glibc maps every
+primary hits, read-back results) and drops them a launch later; a build's levels each make and
+drop some 100 MB of arrays of a few MB (``rtecl.accel.sah``). By default glibc maps every
 allocation above its (adaptive) threshold afresh and unmaps it when freed, and numpy asks for
 transparent huge pages on large arrays, so each launch's arrays arrive as new pages that the
 kernel first zeroes, 2 MB at a time: on Conference 512x512x16 (tail, L2) that was 0.9-1.0 s of
 system time and 0.2-0.35 s of the host's gaps between launches (perf: ``clear_page_erms`` under
 numpy's fills of fresh records, 8.5% of all samples). Keeping freed memory for reuse and small
-pages removed both; the simulated figures do not depend on it.
+pages removed both; the simulated figures do not depend on it. A cold Conference nbvh build in
+a fresh process, in one process, took 116-118k page faults, 0.23-0.28 s of system time and
+1.41-1.49 s without, 23k, 0.04-0.05 s and 1.28 s with them; the built bytes do not depend on it.
 """
 
 from __future__ import annotations
