@@ -93,6 +93,10 @@ def partition(image: AccelImage, budget_bytes: int, method: str = "cost",
     """Cut ``image`` into treelets of at most ``budget_bytes`` by ``method`` (one of
     ``PARTITIONS``); return the re-laid image and the partition (both shared with later calls
     for the same image and cut: read-only)."""
+    if method not in PARTITIONS:
+        raise InputError(f"treelet partition {method!r}: expected one of {', '.join(PARTITIONS)}")
+    if not (isinstance(charge, (int, float)) and np.isfinite(charge) and charge >= 0):
+        raise InputError(f"treelet charge {charge!r}: expected a finite number >= 0")
     content = hashlib.blake2b(image.to_bytes().data, digest_size=16)
     content.update(repr(sorted(image.params.items())).encode())
     key = (content.digest(), budget_bytes, method, charge)
@@ -105,10 +109,6 @@ def partition(image: AccelImage, budget_bytes: int, method: str = "cost",
 
 
 def _partition(image: AccelImage, budget_bytes: int, method: str, charge: float) -> tuple[AccelImage, Treelets]:
-    if method not in PARTITIONS:
-        raise InputError(f"treelet partition {method!r}: expected one of {', '.join(PARTITIONS)}")
-    if not (isinstance(charge, (int, float)) and np.isfinite(charge) and charge >= 0):
-        raise InputError(f"treelet charge {charge!r}: expected a finite number >= 0")
     node_size = image.nodes.dtype.itemsize
     n = len(image.nodes)
     if n == 0:  # one empty treelet
