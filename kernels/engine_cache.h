@@ -8,38 +8,41 @@ typedef enum { CACHE_HIT, CACHE_MERGED, CACHE_MISS } CacheOutcome;
 typedef enum { L1_NODE = 0, L1_VERTEX = 1 } L1Cache;
 
 /* LRU lookup of line number `line`; a miss allocates the least recently used way at once, so
- * that later requests for the line see it in flight (ready > now) and merge with it. */
+ * that later requests for the line see it in flight (ready > now) and merge with it.
+ *
+ * Each way keeps its age, its rank in the set by last use (0: the most recent), so a set is
+ * one 64 B line of this simulator's own memory with 4 ways where 64-bit stamps took two; the
+ * ages start in way order (rtecl/engine/machine.py), the order a set's empty ways fill in. */
 ALWAYS_INLINE __global CacheWay *cache_find(__global CacheWay *cache, uint sets, uint ways, uint line,
-                                            ulong stamp, ulong now, CacheOutcome *outcome)
+                                            ulong now, CacheOutcome *outcome)
 {
     __global CacheWay *set = cache + (line & (sets - 1u)) * ways;
-    __global CacheWay *victim = set;
+    uint hit = ways, oldest = 0u;
     for (uint w = 0; w < ways; ++w) {
-        if (set[w].tag == line) {
-            set[w].stamp = stamp;
-            *outcome = set[w].ready <= now ? CACHE_HIT : CACHE_MERGED;
-            return set + w;
-        }
-        if (set[w].stamp < victim->stamp) victim = set + w;
+        if (set[w].tag == line) hit = w;
+        if (set[w].age == ways - 1u) oldest = w;
     }
-    victim->tag = line;
-    victim->stamp = stamp;
-    *outcome = CACHE_MISS;
-    return victim;
+    const uint use = hit < ways ? hit : oldest, age = set[use].age;
+    for (uint w = 0; w < ways; ++w) set[w].age += set[w].age < age;
+    set[use].age = 0u;
+    if (hit < ways) {
+        *outcome = set[use].ready <= now ? CACHE_HIT : CACHE_MERGED;
+    } else {
+        set[use].tag = line;
+        *outcome = CACHE_MISS;
+    }
+    return set + use;
 }
 
 /* An L1 miss of `unit` at the L2 (its counters C_L2_NODE_* or C_L2_VERTEX_*, in the order
- * access, hit, merged, miss): the cycle the L1 line is there. The L2's LRU stamps count every
- * unit's requests (EngineState.l2_clock). */
-ALWAYS_INLINE ulong l2_request(const Machine *machine, const Unit *unit, EngineState *state,
-                               uint counter_base, uint addr, ulong now)
+ * access, hit, merged, miss): the cycle the L1 line is there. */
+ALWAYS_INLINE ulong l2_request(const Machine *machine, const Unit *unit, uint counter_base, uint addr, ulong now)
 {
     ulong *cnt = unit->counters;
     cnt[counter_base]++;
     record(machine, TRACE_L2, addr);
     CacheOutcome out;
-    __global CacheWay *way = cache_find(machine->l2, L2_SETS, L2_WAYS, addr >> L2_SHIFT,
-                                        ++state->l2_clock, now, &out);
+    __global CacheWay *way = cache_find(machine->l2, L2_SETS, L2_WAYS, addr >> L2_SHIFT, now, &out);
     if (out == CACHE_HIT) { cnt[counter_base + 1]++; return now + L2_LAT; }
     if (out == CACHE_MERGED) { cnt[counter_base + 2]++; return MAX(way->ready, now + L2_LAT); }
     cnt[counter_base + 3]++;
@@ -50,22 +53,21 @@ ALWAYS_INLINE ulong l2_request(const Machine *machine, const Unit *unit, EngineS
 /* One request of an L1 of `unit` for the line holding byte `addr`: the cycle the line is
  * there (now on a hit). A miss goes to the L2 when there is one, else to main memory, one L1
  * line. */
-ALWAYS_INLINE ulong l1_request(const Machine *machine, const Unit *unit, EngineState *state,
-                               L1Cache which, uint addr, ulong now)
+ALWAYS_INLINE ulong l1_request(const Machine *machine, const Unit *unit, L1Cache which, uint addr, ulong now)
 {
     ulong *cnt = unit->counters;
     const uint base = which == L1_VERTEX ? C_L1_VERTEX_ACCESS : C_L1_NODE_ACCESS;
-    const ulong stamp = ++cnt[base];
+    cnt[base]++;
     record(machine, which == L1_VERTEX ? TRACE_L1_VERTEX : TRACE_L1_NODE, addr);
     CacheOutcome out;
     __global CacheWay *way = which == L1_VERTEX
-        ? cache_find(unit->l1_vertex, L1V_SETS, L1V_WAYS, addr >> L1V_SHIFT, stamp, now, &out)
-        : cache_find(unit->l1_node, L1N_SETS, L1N_WAYS, addr >> L1N_SHIFT, stamp, now, &out);
+        ? cache_find(unit->l1_vertex, L1V_SETS, L1V_WAYS, addr >> L1V_SHIFT, now, &out)
+        : cache_find(unit->l1_node, L1N_SETS, L1N_WAYS, addr >> L1N_SHIFT, now, &out);
     if (out == CACHE_HIT) { cnt[base + 1]++; return now; }
     if (out == CACHE_MERGED) { cnt[base + 2]++; return way->ready; }
     cnt[base + 3]++;
 #if L2
-    way->ready = l2_request(machine, unit, state, which == L1_VERTEX ? C_L2_VERTEX_ACCESS : C_L2_NODE_ACCESS,
+    way->ready = l2_request(machine, unit, which == L1_VERTEX ? C_L2_VERTEX_ACCESS : C_L2_NODE_ACCESS,
                             addr, now);
 #else
     const uint shift = which == L1_VERTEX ? L1V_SHIFT : L1N_SHIFT;

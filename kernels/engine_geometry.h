@@ -12,11 +12,11 @@
 
 /* Three 16 B requests through the L1 vertex cache (vertices or an instance's matrix rows); the
  * cycle all three are there. */
-ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, EngineState *state, const uint addr[3], ulong now)
+ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, const uint addr[3], ulong now)
 {
     ulong ready = now;
     for (uint k = 0; k < 3; ++k) {
-        const ulong r = l1_request(machine, unit, state, L1_VERTEX, addr[k], now);  /* MAX evaluates twice */
+        const ulong r = l1_request(machine, unit, L1_VERTEX, addr[k], now);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
     COUNT(unit, L1_VERTEX_BYTES) += 48;
@@ -55,7 +55,7 @@ ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, Engin
     const uint index = REF_INDEX(thread->ref);
     const uint base = image_header(machine->image)->inst_offset + index * (uint)sizeof(Instance);
     const uint rows[3] = {base, base + 16u, base + 32u};
-    if (!(thread->flags & TF_FETCHED) && geom_miss(unit, thread, fetch_rows(machine, unit, state, rows, now), now)) return 1u;
+    if (!(thread->flags & TF_FETCHED) && geom_miss(unit, thread, fetch_rows(machine, unit, rows, now), now)) return 1u;
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
     __global const Instance *inst = image_instance(machine->image, index);
 #if TREELETS
@@ -113,7 +113,7 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, EngineSta
     if (!(thread->flags & TF_FETCHED)) {
 #if GEOM_INDEX_FETCH
         if (!(thread->flags & TF_INDEXED)) {
-            const ulong r = l1_request(machine, unit, state, L1_VERTEX, geom_index_addr(machine->image, index), now);
+            const ulong r = l1_request(machine, unit, L1_VERTEX, geom_index_addr(machine->image, index), now);
             COUNT(unit, L1_VERTEX_BYTES) += sizeof(TriIndex);
             thread->flags |= TF_INDEXED;
             if (geom_miss(unit, thread, r, now)) {
@@ -124,7 +124,7 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, EngineSta
 #endif
         uint addr[3];
         geom_vertex_addrs(machine->image, index, addr);
-        if (geom_miss(unit, thread, fetch_rows(machine, unit, state, addr, now), now)) return 1u;
+        if (geom_miss(unit, thread, fetch_rows(machine, unit, addr, now), now)) return 1u;
     }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT | TF_INDEXED);
     uint busy = GEOM_CYCLES;

@@ -26,7 +26,7 @@ typedef struct { Ray ray; uint id; uint flags; uint spawn; uint pad; ulong cycle
 typedef struct { Hit hit; uint id; uint spawn; ulong cycle; } Result;                 /* 32 B */
 
 #define CACHE_EMPTY 0xFFFFFFFFu
-typedef struct { uint tag; uint pad; ulong stamp; ulong ready; } CacheWay;            /* 24 B */
+typedef struct { uint tag; uint age; ulong ready; } CacheWay;                        /* 16 B */
 
 /* Thread flags. */
 #define TF_FETCHED 1u   /* the data of the next pass has arrived: no cache lookup */
@@ -44,13 +44,13 @@ typedef struct {
 } EngineThread;                                                                       /* 624 B */
 
 typedef struct {
-    ulong now; ulong ring_head; ulong ring_stored; ulong ring_tail; ulong l2_clock;
+    ulong now; ulong ring_head; ulong ring_stored; ulong ring_tail;
     uint ring_slots; uint capacity; uint res_count; uint res_cap;
     uint host_waiting; uint spawn_exact; uint spawn_bound; uint stop;
     uint error_ray; uint shade_cause; uint active; uint n_treelets;
     uint pool_free; uint pool_used; uint pool_cap; uint queued;
     uint prepared_ids; uint resume_unit;
-} EngineState;                                                                        /* 112 B */
+} EngineState;                                                                        /* 104 B */
 
 typedef struct { ulong trav_free; ulong geom_free; ulong io_free; uint active; uint pad; } UnitState; /* 32 B */
 typedef struct { ulong free_fp; ulong bytes; uint open_row; uint pad; } MemoryChannel; /* 24 B */

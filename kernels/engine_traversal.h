@@ -14,12 +14,12 @@
 #define PASS_POOL_FULL ENGINE_STOP_POOL
 
 /* Fetch a node through the L1 node cache, every line it spans; the cycle all are there. */
-ALWAYS_INLINE ulong fetch_node(const Machine *machine, const Unit *unit, EngineState *state, uint ref, ulong now)
+ALWAYS_INLINE ulong fetch_node(const Machine *machine, const Unit *unit, uint ref, ulong now)
 {
     const uint addr = image_header(machine->image)->node_offset + REF_INDEX(ref) * (uint)sizeof(AccelNode);
     ulong ready = now;
     for (uint line = addr >> L1N_SHIFT; line <= (addr + (uint)sizeof(AccelNode) - 1u) >> L1N_SHIFT; ++line) {
-        const ulong r = l1_request(machine, unit, state, L1_NODE, line << L1N_SHIFT, now);  /* MAX evaluates twice */
+        const ulong r = l1_request(machine, unit, L1_NODE, line << L1N_SHIFT, now);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
     COUNT(unit, NODE_FETCHES)++;
@@ -81,7 +81,7 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, EngineSta
         } else if (REF_KIND(ref) != REF_INNER) {  /* a leaf or an instance: on to geometry */
             thread->state = THREAD_GEOM;
         } else {
-            const ulong r = fetch_node(machine, unit, state, ref, now);
+            const ulong r = fetch_node(machine, unit, ref, now);
             if (r > now) {  /* a miss: leave the pipeline, come back when the lines are in */
                 thread->flags |= TF_FETCHED | TF_MEMWAIT;
                 thread->ready = r;

@@ -125,7 +125,7 @@ def test_disk_full_names_the_file(capsys, tmp_path):
     (("--seed", "-1"), "'--seed': -1 is not in the range 0<=x<="),
     (("--mem-latency", "99999999999"), "mem_latency=99999999999: expected at most 2147483647"),
     (("--queue-capacity", "1000000000"), "the engine's input queue (queue_capacity=1000000000) needs"),
-    (("--l1-kb", "67108864"), "one unit needs 196608 MiB (threads=64"),
+    (("--l1-kb", "67108864"), "one unit needs 131072 MiB (threads=64"),
     (("--shader", "continuation", "--in-flight", "5"), "--in-flight 5: expected at most --spp (1)"),
     (("--cache-dir", "/dev/null/c"), "--cache-dir /dev/null/c/builds: /dev/null is a file, expected a folder"),
     (("--config", "/no/such.toml"), "/no/such.toml: cannot read"),

@@ -107,6 +107,8 @@ def test_hits_equal_functional_kernels(rt, accel, vertex_layout):
     dict(l1_node_kb=2, l1_vertex_kb=4, l1_node_line=32, l1_vertex_line=64, l1_node_ways=8, l2=True,
          l2_kb=16, l2_ways=2, l2_line=128),
     dict(l1_node_kb=4, l1_vertex_kb=2, l1_node_line=64, l1_vertex_ways=1, l2=True, l2_kb=8),
+    # ways that are not a power of two: the ages' order is not a bit trick
+    dict(l1_node_kb=3, l1_node_ways=3, l1_vertex_kb=6, l1_vertex_ways=6, l2=True, l2_kb=12, l2_ways=3),
 ])
 def test_caches_match_plain_lru_on_recorded_traces(rt, kw):
     sc = BUILTIN_SCENES["room"](0.02)

@@ -359,6 +359,7 @@ class Engine:
             n = sets * ways * self.units
         c = np.zeros(n, R.CACHE_WAY)
         c["tag"] = R.CACHE_EMPTY
+        c["age"] = ways - 1 - np.arange(n, dtype=np.uint32) % ways
         return c
 
     def mem_fp_per_byte(self) -> int:

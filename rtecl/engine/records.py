@@ -37,10 +37,11 @@ RESULT = record_dtype([("hit", HIT), ("id", U4), ("spawn", U4), ("cycle", U8)], 
 #: A stack entry of a 4-ray thread (36 B, SPEC §1.1): node ref, then near and far per ray.
 STACK_ENTRY = record_dtype([("ref", U4), ("near", F4, PACKET), ("far", F4, PACKET)], 36)
 
-#: One way of a cache set (24 B, on chip): the line number held (0xFFFFFFFF: empty), the LRU
-#: stamp of its last access, and the cycle its fill arrives (later than now: a miss in flight,
-#: which later requests for the line merge with).
-CACHE_WAY = record_dtype([("tag", U4), ("pad", U4), ("stamp", U8), ("ready", U8)], 24)
+#: One way of a cache set (16 B, on chip): the line number held (0xFFFFFFFF: empty), its age
+#: (its rank in the set by last use, 0 the most recent: a true LRU order; an empty set's ages
+#: are ways - 1 down to 0, so its ways fill in order) and the cycle its fill arrives (later
+#: than now: a miss in flight, which later requests for the line merge with).
+CACHE_WAY = record_dtype([("tag", U4), ("age", U4), ("ready", U8)], 16)
 CACHE_EMPTY = 0xFFFFFFFF
 
 #: An engine thread of 4 rays (lanes) between launches. ``state``: a ThreadState; ``flags``
@@ -79,28 +80,28 @@ TREELET_QUEUE = record_dtype([("head", U4), ("tail", U4), ("size", U4), ("pad", 
 #: A queue's head or tail index (4 B): one is written for every record moved in or out.
 QUEUE_POINTER = np.dtype(U4)
 
-#: Registers the units share, between launches (112 B). The input queue is a ring of
+#: Registers the units share, between launches (104 B). The input queue is a ring of
 #: ``ring_slots`` QUEUE_RAY records with monotonic counts: ``[ring_head, ring_stored)`` are
 #: stored in the queue (at most ``capacity``), ``[ring_stored, ring_tail)`` wait for room on
 #: the device, and ``host_waiting`` more on the host. The results written since the host last
 #: shaded make the shader store ``spawn_exact`` rays and at most ``spawn_bound`` more.
-#: ``l2_clock``: the L2's LRU clock (its requests so far). ``stop`` says why the last launch
-#: returned (EngineStop), ``shade_cause`` what a SHADE stop waits for (ShadeCause);
-#: ``error_ray`` names the ray of an error. Treelets: ``active`` the treelet the lazy scheduler's
-#: units load from (0xFFFFFFFF: none), ``pool_free`` the first free record,
-#: ``pool_used``/``pool_cap`` records in use and in all, ``queued`` rays in the treelet queues.
+#: ``stop`` says why the last launch returned (EngineStop), ``shade_cause`` what a SHADE stop
+#: waits for (ShadeCause); ``error_ray`` names the ray of an error. Treelets: ``active`` the
+#: treelet the lazy scheduler's units load from (0xFFFFFFFF: none), ``pool_free`` the first
+#: free record, ``pool_used``/``pool_cap`` records in use and in all, ``queued`` rays in the
+#: treelet queues.
 #: ``prepared_ids``: ray ids below it may have rays prepared ahead (Engine.prepare);
 #: ``resume_unit``: the unit a launch stopped in (the units before it have run its last cycle).
 ENGINE_STATE = record_dtype(
     [
-        ("now", U8), ("ring_head", U8), ("ring_stored", U8), ("ring_tail", U8), ("l2_clock", U8),
+        ("now", U8), ("ring_head", U8), ("ring_stored", U8), ("ring_tail", U8),
         ("ring_slots", U4), ("capacity", U4), ("res_count", U4), ("res_cap", U4),
         ("host_waiting", U4), ("spawn_exact", U4), ("spawn_bound", U4), ("stop", U4),
         ("error_ray", U4), ("shade_cause", U4), ("active", U4), ("n_treelets", U4),
         ("pool_free", U4), ("pool_used", U4), ("pool_cap", U4), ("queued", U4),
         ("prepared_ids", U4), ("resume_unit", U4),
     ],
-    8 * 5 + 4 * 18,
+    8 * 4 + 4 * 18,
 )
 
 #: One unit's registers between launches (32 B): when its traversal unit, geometry unit and IO
