@@ -206,13 +206,14 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global uint2 *trace, __global uint *trace_count, const uint trace_cap,
                          __global const uint *treelet_start, __global TreeletQueue *queues,
                          __global ulong *tournament, __global TreeletRay *pool,
-                         __global TreeletEntry *pool_stack, __global TreeletEntry *lane_stacks,
+                         __global TreeletEntry *pool_stack, __global QueueChunk *chunks,
+                         __global TreeletEntry *lane_stacks,
                          __global ulong *thread_trees, __global const uint *spawn_first,
                          __global const QueueRay *prepared, const ulong max_cycle)
 {
     const Machine mach = {image, l2, channels, counters, unit_regs, trace, trace_count, trace_cap,
                           ring, ring_loaded_at, results, treelet_start, queues, tournament, pool, pool_stack,
-                          spawn_first, prepared};
+                          chunks, spawn_first, prepared};
     const Machine *machine = &mach;
     Unit units[UNITS];
     Waiting waiting[UNITS];

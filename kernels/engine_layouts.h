@@ -49,8 +49,8 @@ typedef struct {
     uint host_waiting; uint spawn_exact; uint spawn_bound; uint stop;
     uint error_ray; uint shade_cause; uint active; uint n_treelets;
     uint pool_free; uint pool_used; uint pool_cap; uint queued;
-    uint prepared_ids; uint resume_unit;
-} EngineState;                                                                        /* 104 B */
+    uint prepared_ids; uint resume_unit; uint chunk_free; uint pad;
+} EngineState;                                                                        /* 112 B */
 
 typedef struct { ulong trav_free; ulong geom_free; ulong io_free; uint active; uint pad; } UnitState; /* 32 B */
 typedef struct { ulong free_fp; ulong bytes; uint open_row; uint pad; } MemoryChannel; /* 24 B */
@@ -59,5 +59,7 @@ typedef struct { uint ref; float near; float far; uint inst; } TreeletEntry;    
 #define LIST_END 0xFFFFFFFFu
 typedef struct { Ray ray; uint id; uint flags; Hit hit; uint sp; uint next; uint spawn; } TreeletRay; /* 68 B */
 typedef struct { uint head; uint tail; uint size; uint pad; } TreeletQueue;           /* 16 B */
+#define CHUNK_SLOTS 15u
+typedef struct { uint slot[CHUNK_SLOTS]; uint next; } QueueChunk;                     /* 64 B */
 
 #endif

@@ -29,13 +29,14 @@ typedef struct {
     __global ulong *ring_loaded_at;
     __global Result *results;
     /* Treelets (TREELETS=1; 1-element placeholders otherwise): each treelet's first node, its
-     * queue, the scheduler's tournament tree over queue sizes, and the pool of queue records
-     * and their stacks. */
+     * queue, the scheduler's tournament tree over queue sizes, the pool of queue records and
+     * their stacks, and the chunks that hold the queues' order. */
     __global const uint *treelet_start;
     __global TreeletQueue *queues;
     __global ulong *tournament;
     __global TreeletRay *pool;
     __global TreeletEntry *pool_stack;
+    __global QueueChunk *chunks;
     /* Rays prepared ahead (rtecl/engine/machine.py Engine.prepare): for ray id i below
      * prepared_ids, spawn_first[i] is the first of the prepared records its result makes the
      * shader store (LIST_END: none prepared). */

@@ -5,8 +5,9 @@
  * the ray `capacity` places ahead of it was loaded, or at its own submission if that is later.
  * A ray's latency counts from that store (C_STORE_CYCLE_SUM).
  *
- * With treelets every treelet has a queue: a FIFO of queue records in a pool (the links are the
- * software pool's; the hardware's queue pointer updates are counted as ray traffic). The root
+ * With treelets every treelet has a queue: a FIFO of queue records in a pool (the order is kept
+ * in the simulator's own chunks; the hardware's queue pointer updates are counted as ray
+ * traffic). The root
  * treelet's queue is the input queue plus the records of rays that come back to it. */
 #ifndef RTECL_ENGINE_QUEUES_H
 #define RTECL_ENGINE_QUEUES_H
@@ -131,18 +132,15 @@ ALWAYS_INLINE int outside_treelet(const Machine *machine, uint t, uint ref)
            (REF_INDEX(ref) < machine->treelet_start[t] || REF_INDEX(ref) >= machine->treelet_start[t + 1]);
 }
 
-/* Entries at the top of a queue record's stack prefetched (treelet_queue_pop): a loaded
- * ray's run reads its stack from the top down. */
-#define PREFETCH_ENTRIES 4u
-
 /* A hint to the CPU running the simulator to fetch the `bytes` at p into its caches, one 64 B
  * line at a time. OpenCL's prefetch() is a no-op in PoCL; clang's builtin reaches the CPU. A
  * GPU (the host defines CPU_DEVICE only for CPUs) or another compiler gets nothing. */
 #if defined(CPU_DEVICE) && defined(__clang__)
+#define HOST_PREFETCHES 1
 #define HOST_PREFETCH(p, bytes) \
     for (uint _at = 0; _at < (uint)(bytes); _at += 64u) __builtin_prefetch((__global const uchar *)(p) + _at)
 #else
-#define HOST_PREFETCH(p, bytes)
+#define HOST_PREFETCHES 0
 #endif
 
 ALWAYS_INLINE __global TreeletEntry *record_stack(const Machine *machine, uint slot)
@@ -165,14 +163,48 @@ ALWAYS_INLINE void pool_release(const Machine *machine, EngineState *state, uint
     state->pool_used--;
 }
 
+/* A queue keeps its records' slots in order in a list of chunks (QueueChunk), this simulator's
+ * own layout; its head and tail are positions, chunk << 4 | index (index < CHUNK_SLOTS while
+ * the queue holds a record there). The host sizes the chunks so that they cannot run out:
+ * a queue of n records spans fewer than n / CHUNK_SLOTS + 2 (rtecl/engine/machine.py). */
+#define CHUNK_OF(pos) ((pos) >> 4)
+#define CHUNK_INDEX(pos) ((pos) & 15u)
+
+ALWAYS_INLINE uint chunk_alloc(const Machine *machine, EngineState *state)
+{
+    const uint c = state->chunk_free;
+    state->chunk_free = machine->chunks[c].next;
+    return c;
+}
+
+ALWAYS_INLINE void chunk_release(const Machine *machine, EngineState *state, uint c)
+{
+    machine->chunks[c].next = state->chunk_free;
+    state->chunk_free = c;
+}
+
+/* The slot k places behind the head of a queue that holds more than k records (k < CHUNK_SLOTS). */
+ALWAYS_INLINE uint queue_behind(const Machine *machine, uint head, uint k)
+{
+    __global const QueueChunk *c = machine->chunks + CHUNK_OF(head);
+    const uint i = CHUNK_INDEX(head) + k;
+    return i < CHUNK_SLOTS ? c->slot[i] : machine->chunks[c->next].slot[i - CHUNK_SLOTS];
+}
+
 /* Record `slot`, written by `unit`, joins the tail of treelet t's queue. */
 ALWAYS_INLINE void treelet_queue_push(const Machine *machine, const Unit *unit, EngineState *state, uint t,
                                       uint slot, ulong now)
 {
     __global TreeletQueue *q = machine->queues + t;
-    machine->pool[slot].next = LIST_END;
-    if (q->size == 0u) q->head = slot; else machine->pool[q->tail].next = slot;
-    q->tail = slot;
+    if (q->size == 0u) {
+        q->head = q->tail = chunk_alloc(machine, state) << 4;
+    } else if (CHUNK_INDEX(q->tail) == CHUNK_SLOTS) {
+        const uint c = chunk_alloc(machine, state);
+        machine->chunks[CHUNK_OF(q->tail)].next = c;
+        q->tail = c << 4;
+    }
+    machine->chunks[CHUNK_OF(q->tail)].slot[CHUNK_INDEX(q->tail)] = slot;
+    q->tail++;
     q->size++;
     state->queued++;
     treelet_queue_changed(machine, state, t);
@@ -180,24 +212,38 @@ ALWAYS_INLINE void treelet_queue_push(const Machine *machine, const Unit *unit, 
     memory_transfer(machine, QUEUE_POINTERS + t * 2u * POINTER_BYTES, POINTER_BYTES, now);
 }
 
+/* How far behind the head a pop has the CPU fetch a record's header, and its stack's top
+ * entries (whose place the header gives); below CHUNK_SLOTS. */
+#define AHEAD_HEADER 8u
+#define AHEAD_STACK 4u
+#define AHEAD_ENTRIES 4u
+
 /* The record at the head of treelet t's queue leaves it, for `unit`. */
 ALWAYS_INLINE uint treelet_queue_pop(const Machine *machine, const Unit *unit, EngineState *state, uint t,
                                      ulong now)
 {
     __global TreeletQueue *q = machine->queues + t;
-    const uint slot = q->head;
-    q->head = machine->pool[slot].next;
+    const uint c = CHUNK_OF(q->head), slot = machine->chunks[c].slot[CHUNK_INDEX(q->head)];
+    q->head++;
     q->size--;
-    /* For this simulator's own caches (no effect on the model): on a CPU, loading from a long
-     * queue waited on its records' lines more than on anything else (perf, with treelets). So
-     * each pop fetches ahead the top of the next record's stack (that record came in with the
-     * pop before) and the record after it. */
-    if (q->size) {
-        __global const TreeletRay *next = machine->pool + q->head;
-        const uint top = next->sp, from = top > PREFETCH_ENTRIES ? top - PREFETCH_ENTRIES : 0u;
-        HOST_PREFETCH(record_stack(machine, q->head) + from, (top - from) * sizeof(TreeletEntry));
-        if (q->size > 1u) HOST_PREFETCH(machine->pool + next->next, sizeof(TreeletRay));
+    if (q->size == 0u) {
+        chunk_release(machine, state, c);
+    } else if (CHUNK_INDEX(q->head) == CHUNK_SLOTS) {
+        q->head = machine->chunks[c].next << 4;
+        chunk_release(machine, state, c);
     }
+#if HOST_PREFETCHES
+    /* For this simulator's own caches (no effect on the model): on a CPU, loading from a long
+     * queue waited on its records' lines more than on anything else (perf, with treelets). A
+     * loaded ray's run reads its stack from the top down. */
+    if (q->size > AHEAD_HEADER) HOST_PREFETCH(machine->pool + queue_behind(machine, q->head, AHEAD_HEADER), sizeof(TreeletRay));
+    if (q->size > AHEAD_STACK) {
+        const uint r = queue_behind(machine, q->head, AHEAD_STACK);
+        const uint top = machine->pool[r].sp, from = top > AHEAD_ENTRIES ? top - AHEAD_ENTRIES : 0u;
+        HOST_PREFETCH(record_stack(machine, r) + from, (top - from) * sizeof(TreeletEntry));
+    }
+    if (CHUNK_INDEX(q->head) == 0u && q->size > CHUNK_SLOTS) HOST_PREFETCH(machine->chunks + machine->chunks[CHUNK_OF(q->head)].next, 64u);
+#endif
     state->queued--;
     COUNT(unit, TREELET_RAYS_LOADED)++;
     memory_transfer(machine, QUEUE_POINTERS + t * 2u * POINTER_BYTES, POINTER_BYTES, now);

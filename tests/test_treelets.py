@@ -31,11 +31,25 @@ def test_relaid_image_traces_identically(rt, accel):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
 
 
+def _free_chunks(rt, eng):
+    """The queue chunks on the free list, in its order."""
+    chunks = np.empty(eng.chunk_cap, R.QUEUE_CHUNK)
+    cl.enqueue_copy(rt.queue, chunks, eng.d_chunks)
+    out, c = [], int(eng.state[0]["chunk_free"])
+    while c != R.LIST_END and len(out) <= eng.chunk_cap:
+        out.append(c)
+        c = int(chunks["next"][c])
+    return out
+
+
 def _queues_are_empty(rt, eng):
     queues = np.empty(eng.treelets.count, R.TREELET_QUEUE)
     cl.enqueue_copy(rt.queue, queues, eng.d_queues)
     s = eng.state[0]
-    return not queues["size"].any() and int(s["queued"]) == 0 and int(s["pool_used"]) == 0 and eng.queued == 0
+    # every chunk of the queues' order is free again, once each
+    free = _free_chunks(rt, eng)
+    return (not queues["size"].any() and int(s["queued"]) == 0 and int(s["pool_used"]) == 0 and eng.queued == 0
+            and sorted(free) == list(range(eng.chunk_cap)))
 
 
 @pytest.mark.parametrize("accel", ["bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh"])

@@ -133,9 +133,6 @@ class Engine:
     no counter.
     """
 
-    #: Index of the kernel argument that says at which cycle a launch ends.
-    END_ARG = 26
-
     def __init__(self, image: AccelImage, rt: Runtime, config: EngineConfig | None = None,
                  trace_capacity: int = 0, treelets: Treelets | None = None, pool_capacity: int = 0,
                  shade_eagerly: bool = False):
@@ -221,13 +218,15 @@ class Engine:
     def _set_buffers(self) -> None:
         """The kernel's buffer arguments (set again only when the pool grows); the last
         argument, the cycle a launch ends at, is set per launch."""
-        self.kernel.set_args(self.d_image, self.d_ring, self.d_ring_loaded_at, self.d_results,
-                             self.d_threads, self.d_stacks, *self.d_caches, self.d_state,
-                             self.d_unit_regs, self.d_channels, self.d_counters, self.d_histogram,
-                             self.d_trace, self.d_trace_count, np.uint32(self.trace_capacity),
-                             self.d_starts, self.d_queues, self.d_tournament, self.d_pool,
-                             self.d_pool_stack, self.d_lane_stacks, self.d_thread_trees,
-                             self.d_spawn_first, self.d_prepared, np.uint64(0))
+        args = (self.d_image, self.d_ring, self.d_ring_loaded_at, self.d_results,
+                self.d_threads, self.d_stacks, *self.d_caches, self.d_state,
+                self.d_unit_regs, self.d_channels, self.d_counters, self.d_histogram,
+                self.d_trace, self.d_trace_count, np.uint32(self.trace_capacity),
+                self.d_starts, self.d_queues, self.d_tournament, self.d_pool,
+                self.d_pool_stack, self.d_chunks, self.d_lane_stacks, self.d_thread_trees,
+                self.d_spawn_first, self.d_prepared, np.uint64(0))
+        self.kernel.set_args(*args)
+        self._end_arg = len(args) - 1
 
     def _treelet_buffers(self) -> None:
         """Treelet queues, the scheduler's tournament tree, the pool of queue records and the
@@ -248,6 +247,8 @@ class Engine:
         pool["next"][-1] = R.LIST_END
         self.d_pool = rt.to_device(pool, "treelet queue records", True)
         self.d_pool_stack = self._pool_stack_buffer(self.pool_cap)
+        self.chunk_cap = self._chunks_for(self.pool_cap)
+        self.d_chunks = rt.to_device(self._free_chunks(0, self.chunk_cap, R.LIST_END), "treelet queue chunks", True)
         own = cfg.threads * self.units * R.PACKET * self.record_stack if self.defer else 1
         self.d_lane_stacks = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, own * R.TREELET_ENTRY.itemsize)
         s = self.state[0]
@@ -255,6 +256,20 @@ class Engine:
         s["n_treelets"] = n
         s["pool_cap"] = self.pool_cap
         s["pool_free"] = 0
+        s["chunk_free"] = 0
+
+    def _chunks_for(self, records: int) -> int:
+        """Queue chunks enough for ``records`` in the queues, however they spread: a queue of n
+        records spans fewer than n / CHUNK_SLOTS + 2 chunks."""
+        return records // R.CHUNK_SLOTS + 2 * (self.treelets.count if self.treelets else 1) + 1
+
+    @staticmethod
+    def _free_chunks(first: int, end: int, then: int) -> np.ndarray:
+        """Chunks ``first .. end - 1``, each linked to the next, the last to ``then``."""
+        chunks = np.zeros(end - first, R.QUEUE_CHUNK)
+        chunks["next"] = np.arange(first + 1, end + 1, dtype=np.uint64).astype(np.uint32)
+        chunks["next"][-1] = then
+        return chunks
 
     def _pool_stack_buffer(self, records: int) -> cl.Buffer:
         entries = records * self.record_stack if self.treelets else 1
@@ -311,9 +326,15 @@ class Engine:
         cl.enqueue_copy(q, pool, fresh, dst_offset=old * R.TREELET_RAY.itemsize)
         stack = self._pool_stack_buffer(new)
         cl.enqueue_copy(q, stack, self.d_pool_stack, byte_count=old * self.record_stack * R.TREELET_ENTRY.itemsize)
+        had, chunk_cap = self.chunk_cap, self._chunks_for(new)
+        chunks = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, chunk_cap * R.QUEUE_CHUNK.itemsize)
+        cl.enqueue_copy(q, chunks, self.d_chunks, byte_count=had * R.QUEUE_CHUNK.itemsize)
+        cl.enqueue_copy(q, chunks, self._free_chunks(had, chunk_cap, s["chunk_free"]),
+                        dst_offset=had * R.QUEUE_CHUNK.itemsize)
         q.finish()
         self.d_pool, self.d_pool_stack, self.pool_cap = pool, stack, new
-        s["pool_free"], s["pool_cap"] = old, new
+        self.d_chunks, self.chunk_cap = chunks, chunk_cap
+        s["pool_free"], s["pool_cap"], s["chunk_free"] = old, new, had
         self._set_buffers()
 
     def _thread_index_bits(self) -> int:
@@ -454,7 +475,7 @@ class Engine:
         s["host_waiting"] = self.host_waiting
         state_in = self.state.copy()
         cl.enqueue_copy(q, self.d_state, state_in, is_blocking=False)
-        self.kernel.set_arg(self.END_ARG, np.uint64(end))
+        self.kernel.set_arg(self._end_arg, np.uint64(end))
         cl.enqueue_nd_range_kernel(q, self.kernel, (1,), (1,))
         state_out = np.empty_like(self.state)
         done = cl.enqueue_copy(q, state_out, self.d_state, is_blocking=False)

@@ -68,19 +68,28 @@ ENGINE_THREAD = record_dtype(
 TREELET_ENTRY = record_dtype([("ref", U4), ("near", F4), ("far", F4), ("inst", U4)], 16)
 
 #: A ray's queue record in the treelet pool (68 B; counted 60 B: the ray, its id and flags, its
-#: hit so far, the depth of its stack, whose entries lie beside it). ``next``: the next record
-#: of its queue (a linked FIFO; 0xFFFFFFFF ends it); ``spawn`` as in QUEUE_RAY.
+#: hit so far, the depth of its stack, whose entries lie beside it). ``next``: the next free
+#: record while it is free (the pool's free list; 0xFFFFFFFF ends it); ``spawn`` as in QUEUE_RAY.
 TREELET_RAY = record_dtype([("ray", RAY), ("id", U4), ("flags", U4), ("hit", HIT), ("sp", U4),
                             ("next", U4), ("spawn", U4)], 68)
 LIST_END = 0xFFFFFFFF
 
-#: A treelet queue's registers (16 B): first and last record, and the number of rays in it.
+#: A treelet queue's registers (16 B): where its first record is and where the next one goes
+#: (positions in its QUEUE_CHUNKs, chunk << 4 | index), and the number of rays in it.
 TREELET_QUEUE = record_dtype([("head", U4), ("tail", U4), ("size", U4), ("pad", U4)], 16)
+
+#: A piece of a treelet queue (64 B, the simulator's own: the hardware's queue is the FIFO its
+#: pointer updates describe, QUEUE_POINTER): the pool slots of 15 records in queue order, and
+#: the chunk that goes on (while free: the next free chunk; 0xFFFFFFFF ends the free list).
+#: Held in order, a queue's next records are known without following links, so that a pop can
+#: have the simulating CPU fetch them ahead (kernels/engine_queues.h).
+QUEUE_CHUNK = record_dtype([("slot", U4, 15), ("next", U4)], 64)
+CHUNK_SLOTS = QUEUE_CHUNK.fields["slot"][0].shape[0]
 
 #: A queue's head or tail index (4 B): one is written for every record moved in or out.
 QUEUE_POINTER = np.dtype(U4)
 
-#: Registers the units share, between launches (104 B). The input queue is a ring of
+#: Registers the units share, between launches (112 B). The input queue is a ring of
 #: ``ring_slots`` QUEUE_RAY records with monotonic counts: ``[ring_head, ring_stored)`` are
 #: stored in the queue (at most ``capacity``), ``[ring_stored, ring_tail)`` wait for room on
 #: the device, and ``host_waiting`` more on the host. The results written since the host last
@@ -91,7 +100,8 @@ QUEUE_POINTER = np.dtype(U4)
 #: free record, ``pool_used``/``pool_cap`` records in use and in all, ``queued`` rays in the
 #: treelet queues.
 #: ``prepared_ids``: ray ids below it may have rays prepared ahead (Engine.prepare);
-#: ``resume_unit``: the unit a launch stopped in (the units before it have run its last cycle).
+#: ``resume_unit``: the unit a launch stopped in (the units before it have run its last cycle);
+#: ``chunk_free``: the first free QUEUE_CHUNK.
 ENGINE_STATE = record_dtype(
     [
         ("now", U8), ("ring_head", U8), ("ring_stored", U8), ("ring_tail", U8),
@@ -99,9 +109,9 @@ ENGINE_STATE = record_dtype(
         ("host_waiting", U4), ("spawn_exact", U4), ("spawn_bound", U4), ("stop", U4),
         ("error_ray", U4), ("shade_cause", U4), ("active", U4), ("n_treelets", U4),
         ("pool_free", U4), ("pool_used", U4), ("pool_cap", U4), ("queued", U4),
-        ("prepared_ids", U4), ("resume_unit", U4),
+        ("prepared_ids", U4), ("resume_unit", U4), ("chunk_free", U4), ("pad", U4),
     ],
-    8 * 4 + 4 * 18,
+    8 * 4 + 4 * 20,
 )
 
 #: One unit's registers between launches (32 B): when its traversal unit, geometry unit and IO
@@ -231,6 +241,7 @@ C_STRUCTS = {
     "TreeletEntry": TREELET_ENTRY,
     "TreeletRay": TREELET_RAY,
     "TreeletQueue": TREELET_QUEUE,
+    "QueueChunk": QUEUE_CHUNK,
 }
 
 
