@@ -148,10 +148,21 @@ ALWAYS_INLINE __global TreeletEntry *record_stack(const Machine *machine, uint s
     return machine->pool_stack + (ulong)slot * RECORD_STACK;
 }
 
+/* The pool hands out the records released since it last grew, the last released first, then
+ * the records it has never used (pool_fresh up to pool_cap, in order), then those it had left
+ * when it last grew (pool_rest, linked; rtecl/engine/machine.py Engine._grow_pool). */
 ALWAYS_INLINE uint pool_alloc(const Machine *machine, EngineState *state)
 {
-    const uint slot = state->pool_free;
-    state->pool_free = machine->pool[slot].next;
+    uint slot;
+    if (state->pool_free != LIST_END) {
+        slot = state->pool_free;
+        state->pool_free = machine->pool[slot].next;
+    } else if (state->pool_fresh < state->pool_cap) {
+        slot = state->pool_fresh++;
+    } else {
+        slot = state->pool_rest;
+        state->pool_rest = machine->pool[slot].next;
+    }
     state->pool_used++;
     return slot;
 }

@@ -12,6 +12,7 @@ from rtecl.accel.treelets import partition
 from rtecl.engine import EngineConfig
 from rtecl.engine import records as R
 from rtecl.engine.frame import run_frame
+from rtecl.engine import machine
 from rtecl.engine.machine import Engine
 from rtecl.procedural import BUILTIN_SCENES
 from rtecl.scene import Scene
@@ -93,6 +94,27 @@ def test_pool_growth_changes_nothing(rt):
     (small, res_small), (big, res_big) = runs
     assert small.pop("launches") > big.pop("launches")
     assert small == big and res_small.tobytes() == res_big.tobytes()  # no shading stops: RayList spawns nothing
+
+
+def test_pool_grown_in_place_or_by_copy_hands_out_the_same_records(rt, monkeypatch):
+    # Finite bandwidth: the records' addresses reach the memory channels' rows, so a record
+    # handed out in another order would change the counters.
+    sc = BUILTIN_SCENES["room"](0.02)
+    img = build(sc, "bkd")
+    lo, hi = sc.bounds
+    rays = raygen.random_rays(2000, lo, hi, np.random.default_rng(9))
+    cfg = EngineConfig(treelets=True, treelet_kb=1, l2=True, units=2, mem_gbs=50.0)
+    runs = []
+    for reserve in (1 << 14, 16):  # room for every record at once; none to spare (copied at each growth)
+        monkeypatch.setattr(machine, "POOL_RESERVE", reserve)
+        eng = Engine(img, rt, cfg, pool_capacity=16)
+        first = eng.d_pool
+        frame = run_frame(eng, RayList(rays, np.zeros(len(rays), bool)))
+        assert eng.pool_cap > 16 and _queues_are_empty(rt, eng)
+        runs.append((frame.counters, eng.d_pool is first))
+    (room, kept), (copied, kept_copied) = runs
+    assert not kept_copied and kept == bool(rt.device.type & cl.device_type.CPU)
+    assert room == copied and room["mem_queue_cycles"] > 0
 
 
 def _four_triangles():

@@ -40,6 +40,9 @@ PLANE_TESTS = {L.Layout.BKD: 4, L.Layout.NBVH: 6, L.Layout.CBVH: 12, L.Layout.BK
 #: Queue records the treelet pool starts with; it doubles whenever the kernel runs short.
 POOL_START = 16384
 
+#: Queue records a CPU device's pool is reserved for at first (Engine._pool_reserve).
+POOL_RESERVE = 1 << 22
+
 #: Results one launch can write before the host must read them.
 RESULT_BUFFER = 1 << 16
 
@@ -242,11 +245,8 @@ class Engine:
         for i in range(leaves - 1, 0, -1):
             tour[i] = max(tour[2 * i], tour[2 * i + 1])
         self.d_tournament = rt.to_device(tour, "treelet scheduler", True)
-        pool = np.zeros(self.pool_cap, R.TREELET_RAY)
-        pool["next"] = np.arange(1, self.pool_cap + 1, dtype=np.uint64).astype(np.uint32)
-        pool["next"][-1] = R.LIST_END
-        self.d_pool = rt.to_device(pool, "treelet queue records", True)
-        self.d_pool_stack = self._pool_stack_buffer(self.pool_cap)
+        self.pool_room, self._pool_host = 0, ()  # what the pool's buffers hold, their host memory
+        self._pool_storage(self._pool_reserve(), keep=0)
         self.chunk_cap = self._chunks_for(self.pool_cap)
         self.d_chunks = rt.to_device(self._free_chunks(0, self.chunk_cap, R.LIST_END), "treelet queue chunks", True)
         own = cfg.threads * self.units * R.PACKET * self.record_stack if self.defer else 1
@@ -255,7 +255,8 @@ class Engine:
         s["active"] = R.LIST_END
         s["n_treelets"] = n
         s["pool_cap"] = self.pool_cap
-        s["pool_free"] = 0
+        s["pool_free"] = s["pool_rest"] = R.LIST_END
+        s["pool_fresh"] = 0
         s["chunk_free"] = 0
 
     def _chunks_for(self, records: int) -> int:
@@ -271,10 +272,63 @@ class Engine:
         chunks["next"][-1] = then
         return chunks
 
-    def _pool_stack_buffer(self, records: int) -> cl.Buffer:
-        entries = records * self.record_stack if self.treelets else 1
-        self.rt.check_fits(entries * R.TREELET_ENTRY.itemsize, "the treelet queue records' stacks")
-        return cl.Buffer(self.rt.context, cl.mem_flags.READ_WRITE, entries * R.TREELET_ENTRY.itemsize)
+    def _pool_reserve(self) -> int:
+        """Records the pool's buffers are made for at first: its first size, or on a CPU device
+        up to POOL_RESERVE (host memory whose pages the OS commits only as records are first
+        used, so that growing the pool within it copies nothing)."""
+        if not (self.treelets and self.rt.device.type & cl.device_type.CPU):
+            return self.pool_cap
+        per_record = max(R.TREELET_RAY.itemsize, self.record_stack * R.TREELET_ENTRY.itemsize)
+        return max(self.pool_cap, min(POOL_RESERVE, self.rt.device.max_mem_alloc_size // per_record))
+
+    def _pool_storage(self, room: int, keep: int) -> None:
+        """Make the pool's buffers (its records, their stacks) hold ``room`` records, the first
+        ``keep`` copied from the current ones. On a CPU device they are host memory (numpy's
+        zeros: the OS's zero pages, committed when first written) that the kernel uses in
+        place; elsewhere device buffers, the records zero-filled."""
+        rt, q, mf = self.rt, self.rt.queue, cl.mem_flags
+        stack_entries = self.record_stack if self.treelets else 1
+        current = (self.d_pool, self.d_pool_stack) if keep else (None, None)
+        parts = (("treelet queue records", R.TREELET_RAY.itemsize, True),
+                 ("the treelet queue records' stacks", stack_entries * R.TREELET_ENTRY.itemsize, False))
+        in_host = bool(rt.device.type & cl.device_type.CPU)
+        buffers, host = [], []
+        for (what, per_record, zeroed), old in zip(parts, current):
+            nbytes = room * per_record
+            rt.check_fits(nbytes, what)
+            if in_host:
+                raw = np.zeros(nbytes + 4096, np.uint8)  # 4 kB aligned, as PoCL uses it in place
+                host.append(raw[(-raw.ctypes.data) % 4096:][:nbytes])
+                buf = cl.Buffer(rt.context, mf.READ_WRITE | mf.USE_HOST_PTR, hostbuf=host[-1])
+            else:
+                buf = cl.Buffer(rt.context, mf.READ_WRITE, nbytes)
+                if zeroed:
+                    cl.enqueue_fill_buffer(q, buf, np.uint8(0), 0, nbytes)
+            if keep:
+                cl.enqueue_copy(q, buf, old, byte_count=keep * per_record)
+            buffers.append(buf)
+        q.finish()
+        self.d_pool, self.d_pool_stack = buffers
+        self._pool_host, self.pool_room = tuple(host), room
+
+    def _free_records(self) -> list[int]:
+        """The pool's free records in the order the kernel hands them out (pool_alloc)."""
+        s, q = self.state[0], self.rt.queue
+        word, at = np.empty(1, np.uint32), R.TREELET_RAY.fields["next"][1]
+
+        def chain(slot):
+            out = []
+            while slot != R.LIST_END and len(out) <= self.pool_cap:
+                out.append(int(slot))
+                cl.enqueue_copy(q, word, self.d_pool, src_offset=int(slot) * R.TREELET_RAY.itemsize + at)
+                slot = word[0]
+            return out
+
+        free = chain(s["pool_free"]) + list(range(int(s["pool_fresh"]), self.pool_cap)) + chain(s["pool_rest"])
+        if len(free) != self.pool_cap - int(s["pool_used"]):
+            raise RuntimeError(f"treelet pool: {len(free)} free records found, but {self.pool_cap} "
+                               f"less {int(s['pool_used'])} in use should be free")
+        return free
 
     def prepare(self, id_count: int, parents: np.ndarray, first: np.ndarray, records: np.ndarray) -> None:
         """Hand the engine rays the shader has prepared ahead (QUEUE_RAY ``records``): the result
@@ -313,28 +367,28 @@ class Engine:
         self._set_buffers()
 
     def _grow_pool(self) -> None:
-        """Double the pool of queue records: copy it, and put the new records in front of the
-        free list (which the kernel found too short for a pass)."""
+        """Double the pool of queue records (the kernel found too few free for a pass). The new
+        records are handed out first, then those it had left, in their order, linked as one
+        list (pool_rest). Within the buffers' room nothing is copied."""
         rt, q = self.rt, self.rt.queue
         old, new = self.pool_cap, 2 * self.pool_cap
         s = self.state[0]
-        fresh = np.zeros(new - old, R.TREELET_RAY)
-        fresh["next"] = np.arange(old + 1, new + 1, dtype=np.uint64).astype(np.uint32)
-        fresh["next"][-1] = s["pool_free"]
-        pool = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, new * R.TREELET_RAY.itemsize)
-        cl.enqueue_copy(q, pool, self.d_pool, byte_count=old * R.TREELET_RAY.itemsize)
-        cl.enqueue_copy(q, pool, fresh, dst_offset=old * R.TREELET_RAY.itemsize)
-        stack = self._pool_stack_buffer(new)
-        cl.enqueue_copy(q, stack, self.d_pool_stack, byte_count=old * self.record_stack * R.TREELET_ENTRY.itemsize)
+        left = self._free_records()
+        at = R.TREELET_RAY.fields["next"][1]
+        for slot, then in zip(left, left[1:] + [R.LIST_END]):
+            cl.enqueue_copy(q, self.d_pool, np.array([then], np.uint32), dst_offset=slot * R.TREELET_RAY.itemsize + at)
+        if new > self.pool_room:
+            self._pool_storage(max(new, self.pool_room * 2), keep=old)
         had, chunk_cap = self.chunk_cap, self._chunks_for(new)
         chunks = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, chunk_cap * R.QUEUE_CHUNK.itemsize)
         cl.enqueue_copy(q, chunks, self.d_chunks, byte_count=had * R.QUEUE_CHUNK.itemsize)
         cl.enqueue_copy(q, chunks, self._free_chunks(had, chunk_cap, s["chunk_free"]),
                         dst_offset=had * R.QUEUE_CHUNK.itemsize)
         q.finish()
-        self.d_pool, self.d_pool_stack, self.pool_cap = pool, stack, new
+        self.pool_cap = new
         self.d_chunks, self.chunk_cap = chunks, chunk_cap
-        s["pool_free"], s["pool_cap"], s["chunk_free"] = old, new, had
+        s["pool_free"], s["pool_fresh"], s["pool_rest"] = R.LIST_END, old, left[0] if left else R.LIST_END
+        s["pool_cap"], s["chunk_free"] = new, had
         self._set_buffers()
 
     def _thread_index_bits(self) -> int:

@@ -89,16 +89,17 @@ CHUNK_SLOTS = QUEUE_CHUNK.fields["slot"][0].shape[0]
 #: A queue's head or tail index (4 B): one is written for every record moved in or out.
 QUEUE_POINTER = np.dtype(U4)
 
-#: Registers the units share, between launches (112 B). The input queue is a ring of
+#: Registers the units share, between launches (120 B). The input queue is a ring of
 #: ``ring_slots`` QUEUE_RAY records with monotonic counts: ``[ring_head, ring_stored)`` are
 #: stored in the queue (at most ``capacity``), ``[ring_stored, ring_tail)`` wait for room on
 #: the device, and ``host_waiting`` more on the host. The results written since the host last
 #: shaded make the shader store ``spawn_exact`` rays and at most ``spawn_bound`` more.
 #: ``stop`` says why the last launch returned (EngineStop), ``shade_cause`` what a SHADE stop
 #: waits for (ShadeCause); ``error_ray`` names the ray of an error. Treelets: ``active`` the
-#: treelet the lazy scheduler's units load from (0xFFFFFFFF: none), ``pool_free`` the first
-#: free record, ``pool_used``/``pool_cap`` records in use and in all, ``queued`` rays in the
-#: treelet queues.
+#: treelet the lazy scheduler's units load from (0xFFFFFFFF: none); the pool's free records
+#: are the list from ``pool_free`` (released since it last grew), then ``pool_fresh`` up to
+#: ``pool_cap`` (never used), then the list from ``pool_rest`` (left when it grew);
+#: ``pool_used`` records are in use, ``queued`` rays in the treelet queues.
 #: ``prepared_ids``: ray ids below it may have rays prepared ahead (Engine.prepare);
 #: ``resume_unit``: the unit a launch stopped in (the units before it have run its last cycle);
 #: ``chunk_free``: the first free QUEUE_CHUNK.
@@ -109,9 +110,10 @@ ENGINE_STATE = record_dtype(
         ("host_waiting", U4), ("spawn_exact", U4), ("spawn_bound", U4), ("stop", U4),
         ("error_ray", U4), ("shade_cause", U4), ("active", U4), ("n_treelets", U4),
         ("pool_free", U4), ("pool_used", U4), ("pool_cap", U4), ("queued", U4),
-        ("prepared_ids", U4), ("resume_unit", U4), ("chunk_free", U4), ("pad", U4),
+        ("prepared_ids", U4), ("resume_unit", U4), ("chunk_free", U4), ("pool_fresh", U4),
+        ("pool_rest", U4), ("pad", U4),
     ],
-    8 * 4 + 4 * 20,
+    8 * 4 + 4 * 22,
 )
 
 #: One unit's registers between launches (32 B): when its traversal unit, geometry unit and IO
