@@ -17,7 +17,8 @@ Every run appends its ``rtecl simulate`` record to ``results.jsonl`` with a key 
 content hash and everything else the run depends on, ``run_inputs``) and the model version
 (``rtecl.versioning``), so that a run already there from the same code is never repeated,
 whichever study asked for it. Runs execute in this process or as Dask tasks (a LocalCluster, or
-any scheduler by address); either way only this process writes the file.
+any scheduler by address), these the longest first (``longest_first``) so that no worker is left
+with a long run at the end; either way only this process writes the file.
 """
 
 from __future__ import annotations
@@ -335,6 +336,23 @@ def _running(client) -> int:
         return 0
 
 
+def longest_first(tasks: list[Task], records: list[dict]) -> list[Task]:
+    """``tasks`` in the order that keeps every worker busy to the end (longest first): by the
+    host time of an earlier record of the same run (same key, from any model version), then,
+    where there is none, runs with treelets before runs without and continuation shaders
+    before tail ones, as they take longer on every scene measured, each group in table order.
+    Runs without a record go before those with one, as one of them may be the longest."""
+    took = {r["key"]: r["host_s"] for r in records if r.get("status", "ok") == "ok" and "host_s" in r}
+
+    def order(task: Task):
+        o = dict(task.run.options)
+        if task.key in took:
+            return (1, -took[task.key])
+        return (0, -bool(o.get("treelets")), -(task.run.shader == "continuation"))
+
+    return sorted(tasks, key=order)  # stable: table order within a group
+
+
 def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, spp: int = 16,
               device: str | None = None, echo=print, study: str = "design", cluster: str | None = None,
               reuse_stale: bool = False) -> list[dict]:
@@ -399,7 +417,7 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
             for task in tasks:
                 keep(execute_or_fail(task), running=1)
         else:
-            _run_on_dask(tasks, cluster, jobs, keep, echo)
+            _run_on_dask(longest_first(tasks, results.records), cluster, jobs, keep, echo)
     # Tables and plots show this campaign's runs (the file may also hold other resolutions).
     records = [dict(r, stale=r.get("model_version") != current) for r in chosen.values() if r is not None]
     if records:

@@ -107,6 +107,21 @@ def test_local_cluster_workers_run_unprofiled_on_one_pocl_compute_unit():
         cluster.close()
 
 
+def test_workers_get_the_longest_runs_first():
+    runs = campaign.design_runs("a") + campaign.design_runs("b")
+    tasks = [campaign.Task(r, True, 2, None, f"k{i}") for i, r in enumerate(runs)]
+    order = campaign.longest_first(tasks, [])
+    assert sorted(order, key=tasks.index) == tasks  # a permutation
+    kinds = [(dict(t.run.options)["treelets"], t.run.shader == "continuation") for t in order]
+    assert kinds == sorted(kinds, reverse=True)
+    assert [t.key for t in order[:3]] == ["k4", "k5", "k20"]  # table order within a kind
+    # Measured runs go by their host time, after the runs never measured.
+    took = [{"key": "k3", "host_s": 1.0}, {"key": "k20", "host_s": 9.0}, {"key": "k5", "host_s": 4.0},
+            {"key": "k7", "status": "failed"}]
+    order = campaign.longest_first(tasks, took)
+    assert [t.key for t in order[-3:]] == ["k20", "k5", "k3"] and order[0].key != "k7"
+
+
 def test_unreachable_scheduler_and_bad_address(capsys, tmp_path, monkeypatch):
     monkeypatch.setattr(campaign, "CONNECT_TIMEOUT_S", 2)
     code, _, err = run(capsys, *QUICK, "--cluster", "tcp://127.0.0.1:1", "--out", str(tmp_path))
