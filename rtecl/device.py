@@ -78,6 +78,11 @@ class Runtime:
     def name(self) -> str:
         return self.device.name.strip()
 
+    @property
+    def is_cpu(self) -> bool:
+        """Whether the device is the host's CPU: its buffers are host memory."""
+        return bool(self.device.type & cl.device_type.CPU)
+
     @functools.cache
     def program(self, source: str, defines: tuple[tuple[str, str], ...] = ()) -> cl.Program:
         """Build ``kernels/<source>`` with the kernel folder on the include path.
@@ -89,7 +94,7 @@ class Runtime:
         # Correctly rounded division keeps the kernels bit-exact against the numpy references.
         opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt"]
         opts += [f"-D{k}={v}" for k, v in defines] + os.environ.get("RTECL_KERNEL_OPTIONS", "").split()
-        if self.device.type & cl.device_type.CPU:  # hints for the simulator's own caches (engine_queues.h)
+        if self.is_cpu:  # hints for the simulator's own caches (engine_queues.h)
             opts.append("-DCPU_DEVICE=1")
         # Headers are not part of PyOpenCL's cache key: fold their text into the source so that
         # an edited header never reuses a stale binary.

@@ -276,7 +276,7 @@ class Engine:
         """Records the pool's buffers are made for at first: its first size, or on a CPU device
         up to POOL_RESERVE (host memory whose pages the OS commits only as records are first
         used, so that growing the pool within it copies nothing)."""
-        if not (self.treelets and self.rt.device.type & cl.device_type.CPU):
+        if not (self.treelets and self.rt.is_cpu):
             return self.pool_cap
         per_record = max(R.TREELET_RAY.itemsize, self.record_stack * R.TREELET_ENTRY.itemsize)
         return max(self.pool_cap, min(POOL_RESERVE, self.rt.device.max_mem_alloc_size // per_record))
@@ -291,19 +291,18 @@ class Engine:
         current = (self.d_pool, self.d_pool_stack) if keep else (None, None)
         parts = (("treelet queue records", R.TREELET_RAY.itemsize, True),
                  ("the treelet queue records' stacks", stack_entries * R.TREELET_ENTRY.itemsize, False))
-        in_host = bool(rt.device.type & cl.device_type.CPU)
         buffers, host = [], []
         for (what, per_record, zeroed), old in zip(parts, current):
             nbytes = room * per_record
             rt.check_fits(nbytes, what)
-            if in_host:
+            if rt.is_cpu:
                 raw = np.zeros(nbytes + 4096, np.uint8)  # 4 kB aligned, as PoCL uses it in place
                 host.append(raw[(-raw.ctypes.data) % 4096:][:nbytes])
                 buf = cl.Buffer(rt.context, mf.READ_WRITE | mf.USE_HOST_PTR, hostbuf=host[-1])
             else:
                 buf = cl.Buffer(rt.context, mf.READ_WRITE, nbytes)
-                if zeroed:
-                    cl.enqueue_fill_buffer(q, buf, np.uint8(0), 0, nbytes)
+                if zeroed:  # past the records copied in
+                    cl.enqueue_fill_buffer(q, buf, np.uint8(0), keep * per_record, nbytes - keep * per_record)
             if keep:
                 cl.enqueue_copy(q, buf, old, byte_count=keep * per_record)
             buffers.append(buf)
