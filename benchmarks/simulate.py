@@ -14,7 +14,9 @@ input queue's capacity for both shaders, and a check that launches 10x shorter c
 
 ``--speed``: the simulator's own speed (issue 8's gates), medians of ``--repeat`` runs: simulated
 rays per host second for every shader x L2 x treelets configuration and for 8 units, per scene;
-with ``--study-time``, the wall time of the whole default ``rtecl reproduce`` on this machine.
+then, per scene, tail L2 in 2 and 4 bands on the host's cores (``--parts``, approximate): the
+host time saved and how far each figure moved; with ``--study-time``, the wall time of the
+whole default ``rtecl reproduce`` on this machine.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
 
 from rtecl.accel import build
@@ -117,7 +120,6 @@ SPEED_GATE, TREELET_FRACTION, STUDY_GATE_S = 700_000, 0.7, 8 * 60
 
 def speed(names, rt, width, spp, repeat, study_time):
     """Simulated rays per host second, medians of ``repeat`` runs, per scene and configuration."""
-    import os
     import statistics
     import subprocess
     import sys
@@ -133,7 +135,7 @@ def speed(names, rt, width, spp, repeat, study_time):
         print(f"\n{sc.name}: {sc.triangle_count:,} triangles, {width}x{width}x{spp}, B-KD tree, on {rt.name}; "
               f"simulated rays per host second, median of {repeat}")
         print(f"{'shader':13} {'L2':>3} {'treelets':>8} {'units':>5} {'rays/host s':>12} {'host s':>7} {'runs':>30}")
-        speeds = {}
+        speeds, exact = {}, {}
         for shader, l2, tl, units in configs:
             cfg = EngineConfig(l2=l2, treelets=tl, units=units)
             simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfg,
@@ -141,6 +143,7 @@ def speed(names, rt, width, spp, repeat, study_time):
             runs = [simulate(sc, img, rt, cam, ao, cfg, shader=shader).record for _ in range(repeat)]
             sp = statistics.median(r["sim_rays_per_host_s"] for r in runs)
             speeds[(shader, l2, tl, units)] = sp
+            exact[(shader, l2, tl, units)] = runs
             each = " ".join(f"{r['sim_rays_per_host_s'] / 1e3:.0f}k" for r in runs)
             print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if tl else 'off':>8} {units:>5} {sp:>12,.0f} "
                   f"{statistics.median(r['host_s'] for r in runs):>7.2f} {each:>30}", flush=True)
@@ -149,6 +152,7 @@ def speed(names, rt, width, spp, repeat, study_time):
               f"{'meets' if base >= SPEED_GATE else 'falls short'}); with treelets {with_tl / base:.2f}x of it "
               f"(gate {TREELET_FRACTION}x: {'meets' if with_tl >= TREELET_FRACTION * base else 'falls short'}); "
               f"8 units {speeds[('tail', True, False, 8)] / base:.2f}x")
+        split_check(sc, img, rt, cam, ao, repeat, exact)
     if study_time:
         with tempfile.TemporaryDirectory() as out:
             t = time.perf_counter()
@@ -158,6 +162,39 @@ def speed(names, rt, width, spp, repeat, study_time):
         print(f"\nrtecl reproduce (the default study, --jobs {os.cpu_count()}): {wall / 60:.1f} min wall "
               f"(gate {STUDY_GATE_S / 60:.0f} min: {'meets' if wall <= STUDY_GATE_S else 'falls short'}); "
               f"exit {done.returncode}" + ("" if done.returncode == 0 else f": {done.stderr.strip().splitlines()[-1]}"))
+
+
+#: Bands of the split runs (rtecl.engine.split) and the figures compared with the exact run's:
+#: hit rates in points, the rest in per cent.
+SPLIT_PARTS = (2, 4)
+SPLIT_POINTS = ("l1_hit_nodes", "l1_hit_vertices", "l2_hit_nodes", "l2_hit_vertices")
+SPLIT_PERCENT = ("cycles", "fill_bytes", "latency_cycles", "mem_latency_mean")
+
+
+def split_check(sc, img, rt, cam, ao, repeat, exact):
+    """One frame in bands on the host's cores (``--parts``) against the exact runs just made
+    (``exact`` by configuration): the median host time of each and their ratio, and how far
+    each figure moved."""
+    import statistics
+
+    print(f"\n{sc.name}: one frame in bands on {os.cpu_count()} cores (--parts, approximate) against the exact "
+          f"model above; host s medians of {repeat}, figure differences (hit rates in points, the rest in %)")
+    print(f"{'shader':6} {'treelets':>8} {'parts':>5} {'host s':>7} {'speedup':>7} {'bands host s':>20}  "
+          + " ".join(f"{k:>16}" for k in SPLIT_POINTS + SPLIT_PERCENT))
+    for tl in (False, True):
+        ref = exact[("tail", True, tl, 1)]
+        ref_s = statistics.median(r["host_s"] for r in ref)
+        for parts in SPLIT_PARTS:
+            runs = [simulate(sc, img, rt, cam, ao, EngineConfig(l2=True, treelets=tl), parts=parts).record
+                    for _ in range(repeat)]
+            host_s = statistics.median(r["host_s"] for r in runs)
+            # The bands of the median run: how evenly the work was cut.
+            bands = "/".join(f"{p['host_s']:.1f}" for p in sorted(runs, key=lambda r: r["host_s"])[len(runs) // 2]["parts_detail"])
+            a, e = runs[0], ref[0]
+            diffs = [f"{a[k] - e[k]:+.2f}pt" for k in SPLIT_POINTS]
+            diffs += [f"{(a[k] / e[k] - 1) * 100:+.1f}%" if e[k] else "-" for k in SPLIT_PERCENT]
+            print(f"{'tail':6} {'on' if tl else 'off':>8} {parts:>5} {host_s:>7.2f} {ref_s / host_s:>6.2f}x {bands:>20}  "
+                  + " ".join(f"{d:>16}" for d in diffs), flush=True)
 
 
 def main():

@@ -365,6 +365,11 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
               help="The shader makes its rays ahead from the functional primary hits where it can, "
                    "or as each result comes back (the same figures; ahead the engine does not stop "
                    "for the host).")
+@click.option("--parts", type=click.IntRange(1), default=1, show_default=True,
+              help="APPROXIMATE for more than 1: cut the frame into this many bands of pixels, each "
+                   "simulated by an engine of its own, as many at once as the host has cores, and "
+                   "merge their figures as if one engine had run them one after another from cold "
+                   "caches (rtecl.engine.split; the image and the rays stay exact). 1 is the exact model.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Write the record (figures, raw counters, config) as JSON.")
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
@@ -376,8 +381,8 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
              l2, l1_kb, l1_ways, l1_line, l2_kb, threads, mem_latency, l2_latency, clock_ghz, launch_cycles,
              stack_spill, treelets, treelet_kb, treelet_partition, treelet_charge, treelet_crossing,
              queue_capacity, trav_planes_per_cycle, units, scheduler, mem_channels, mem_gbs, mem_row_bytes,
-             mem_row_hit, mem_row_miss, io_cycles_per_thread, shading, json_path, image_path, bins, leaf_size,
-             cache_dir, two_level, vertex_layout, device):
+             mem_row_hit, mem_row_miss, io_cycles_per_thread, shading, parts, json_path, image_path, bins,
+             leaf_size, cache_dir, two_level, vertex_layout, device):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
     import dataclasses
 
@@ -416,16 +421,19 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
     if shader == "continuation" and in_flight > spp:
         raise InputError(f"--in-flight {in_flight}: expected at most --spp ({spp}), the AO rays a pixel has")
-    check_frame(cam.width, cam.height, spp, batch)
+    check_frame(cam.width, cam.height, spp, batch, parts)
     img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     ao = AOParams(spp=spp, length=ao_length, seed=seed)
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,
-                 shading=shading)
+                 shading=shading, parts=parts)
     rec = result.record
     click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {_accel_name(accel, two_level)}, "
                f"{vertex_layout} vertices, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
                f"treelets {'on' if cfg.treelets else 'off'}, {cfg.units} unit{'s' if cfg.units > 1 else ''}, "
                f"{cam.width}x{cam.height}x{spp} on {rt.name}")
+    if rec["approximate"]:
+        click.echo(f"APPROXIMATE: {parts} bands simulated apart and merged (--parts; the image and the rays "
+                   f"are exact, the other figures not: see README)")
     click.echo(format_column(rec))
     if json_path:
         write_text(json_path, "--json", json.dumps(rec, indent=2))

@@ -11,6 +11,7 @@ import dataclasses
 import functools
 import hashlib
 import os
+import threading
 import warnings
 
 import numpy as np
@@ -66,13 +67,22 @@ def choose_device(spec: str | None = None) -> cl.Device:
     return (gpus or devs)[0]
 
 
-@dataclasses.dataclass(eq=False)  # hashed by identity: its methods are memoised
+@dataclasses.dataclass(eq=False)  # hashed by identity: other modules memoise on it
 class Runtime:
-    """A context and an in-order profiling queue on one device, with a program cache."""
+    """A context and an in-order profiling queue on one device, with a program cache.
+
+    ``with_own_queue`` gives another queue on the same context and programs, for work on
+    another host thread: an in-order queue runs one command at a time, and a kernel object's
+    arguments are not safe to set from two threads, so each runtime keeps kernel objects of its
+    own.
+    """
 
     device: cl.Device
     context: cl.Context
     queue: cl.CommandQueue
+    _programs: dict = dataclasses.field(default_factory=dict, repr=False)  # shared with its queues' runtimes
+    _build_lock: threading.Lock = dataclasses.field(default_factory=threading.Lock, repr=False)
+    _kernels: dict = dataclasses.field(default_factory=dict, repr=False)  # this runtime's own
 
     @property
     def name(self) -> str:
@@ -83,13 +93,25 @@ class Runtime:
         """Whether the device is the host's CPU: its buffers are host memory."""
         return bool(self.device.type & cl.device_type.CPU)
 
-    @functools.cache
+    def with_own_queue(self) -> Runtime:
+        """A runtime on this one's device, context and programs with a queue of its own."""
+        queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
+        return Runtime(self.device, self.context, queue, self._programs, self._build_lock)
+
     def program(self, source: str, defines: tuple[tuple[str, str], ...] = ()) -> cl.Program:
-        """Build ``kernels/<source>`` with the kernel folder on the include path.
+        """Build ``kernels/<source>`` with the kernel folder on the include path, once per
+        context.
 
         PyOpenCL caches binaries on disk keyed by source and options; PoCL adds its own cache
         (``POCL_CACHE_DIR``), so repeated runs do not pay the compile again.
         """
+        with self._build_lock:
+            key = (source, defines)
+            if key not in self._programs:
+                self._programs[key] = self._build(source, defines)
+            return self._programs[key]
+
+    def _build(self, source: str, defines: tuple[tuple[str, str], ...]) -> cl.Program:
         text = (KERNEL_DIR / source).read_text()
         # Correctly rounded division keeps the kernels bit-exact against the numpy references.
         opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt"]
@@ -111,8 +133,12 @@ class Runtime:
                 raise DeviceError(f"kernels/{source}: build failed on {self.name}: {e}") from None
 
     def kernel(self, source: str, name: str, defines: tuple = ()) -> cl.Kernel:
-        """A kernel object, retrieved once (``prg.name`` in a loop re-creates it each time)."""
-        return _kernel(self.program(source, defines), name)
+        """This runtime's kernel object, retrieved once (``prg.name`` in a loop re-creates it
+        each time). Whoever sets its arguments sets them for every user of this runtime."""
+        key = (source, name, defines)
+        if key not in self._kernels:
+            self._kernels[key] = cl.Kernel(self.program(source, defines), name)
+        return self._kernels[key]
 
     def check_fits(self, nbytes: int, what: str) -> None:
         """Refuse a buffer the device cannot allocate, naming it and both sizes."""
@@ -129,11 +155,6 @@ class Runtime:
         mf = cl.mem_flags
         flags = (mf.READ_WRITE if writable else mf.READ_ONLY) | mf.COPY_HOST_PTR
         return cl.Buffer(self.context, flags, hostbuf=np.ascontiguousarray(array))
-
-
-@functools.lru_cache(maxsize=None)
-def _kernel(program: cl.Program, name: str) -> cl.Kernel:
-    return cl.Kernel(program, name)
 
 
 @functools.cache

@@ -308,3 +308,16 @@ def test_simulate_more_units_than_the_device_holds(capsys):
                        "--units", "10000000")
     line = one_line_error(code, err)
     assert "--units 10000000: the units need" in line and "units fit" in line
+
+
+def test_simulate_parts_is_marked_approximate(capsys, tmp_path):
+    js = tmp_path / "p.json"
+    code, out, err = run(capsys, "simulate", "--scene", "room:0.02", "--spp", "2", "--width", "16", "--height",
+                         "12", "--parts", "2", "--json", str(js))
+    assert code == 0, err
+    assert "APPROXIMATE: 2 bands" in out
+    rec = json.loads(js.read_text())
+    assert rec["approximate"] is True and rec["parts"] == 2 and len(rec["parts_detail"]) == 2
+    code, _, err = run(capsys, "simulate", "--scene", "tiny", "--spp", "1", "--width", "4", "--height", "4",
+                       "--parts", "5")
+    assert "--parts 5: expected 1 to 4" in one_line_error(code, err)

@@ -34,18 +34,32 @@ class SimulationRun:
 
 def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "tail",
              in_flight: int = 1, batch: int | None = None, progress: bool = False,
-             shading: str = "ahead") -> SimulationRun:
+             shading: str = "ahead", parts: int = 1) -> SimulationRun:
     """One AO frame of ``scene`` (structure ``image``) on the engine with ``config``; ``shading``
     "ahead" lets the shader prepare its rays where it can (rtecl.engine.ahead), "online" has it
-    make each when its parent's result comes back (the same figures)."""
+    make each when its parent's result comes back (the same figures). ``parts`` > 1 cuts the
+    frame into that many bands simulated apart on the host's cores, whose figures are
+    approximate (rtecl.engine.split); 1 is the exact model."""
     if shading not in SHADING:
         raise InputError(f"shading={shading!r}: expected one of {', '.join(SHADING)}")
+    if isinstance(parts, bool) or not isinstance(parts, int) or parts < 1:
+        raise InputError(f"parts={parts!r}: expected a whole number of bands, at least 1")
+    from rtecl.engine.split import run_split_frame
     from rtecl.host.shaders import SHADERS
 
     kwargs = {"in_flight": in_flight} if shader == "continuation" else {}
-    sh = SHADERS[shader](scene, camera.rays(), ao, **kwargs)
-    engine = Engine(image, rt, config)
-    frame = run_frame(engine, sh, batch=batch, progress=progress, ahead=shading == "ahead")
+    rays = camera.rays()
+
+    def make_shader():
+        return SHADERS[shader](scene, rays, ao, **kwargs)
+
+    if parts == 1:
+        sh = make_shader()
+        engine = Engine(image, rt, config)
+        frame = run_frame(engine, sh, batch=batch, progress=progress, ahead=shading == "ahead")
+    else:
+        frame, engine, sh = run_split_frame(image, rt, config, make_shader, parts, batch=batch,
+                                            progress=progress, ahead=shading == "ahead")
     rec = {
         "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
         "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
@@ -64,6 +78,11 @@ def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "
     rec["in_flight"] = sh.in_flight if shader == "continuation" else None
     rec["shading"] = "ahead" if shading == "ahead" and sh.can_prepare else "online"
     rec["batch"] = batch
+    # Approximate figures are marked where every reader of the record finds them.
+    rec["parts"] = parts
+    rec["approximate"] = parts > 1
+    if parts > 1:
+        rec["parts_detail"] = frame.parts
     rec["counters"] = frame.counters
     rec["config"] = config.as_dict()
     return SimulationRun(rec, frame.image.reshape(camera.height, camera.width), frame)

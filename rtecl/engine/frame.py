@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import sys
 import time
 
@@ -32,29 +34,33 @@ def machine_counters(counts: dict) -> dict:
     return {k: v for k, v in counts.items() if not k.startswith(HOST_SIDE_PREFIXES)}
 
 
-def frame_host_bytes(pixels: int, spp: int, batch: int | None = None) -> int:
+def frame_host_bytes(pixels: int, spp: int, batch: int | None = None, parts: int = 1) -> int:
     """A lower bound on the host memory of a simulated AO frame: the camera's rays (built in
-    float64, kept in float32: 96 B a pixel), the shader's primary hit and AO frame per pixel
-    (64 B), the frame loop's submit cycle and return count per ray id and the prepared rays'
-    links (13 B), and one batch's AO rays as queue records with their float32 rays and sample
-    indices, once as the shader makes them and once prepared ahead."""
+    float64, kept in float32: 96 B a pixel); per band simulated at once (``parts``,
+    rtecl.engine.split), the shader's primary hit and AO frame per pixel (64 B), the frame
+    loop's submit cycle and return count per ray id and the prepared rays' links (13 B); and
+    one batch's AO rays as queue records with their float32 rays and sample indices, once as
+    the shader makes them and once prepared ahead."""
     ids = pixels * (1 + spp)
-    batch = min(batch or pixels, pixels)
-    return pixels * (96 + 64) + ids * 13 + batch * spp * (2 * R.QUEUE_RAY.itemsize + 32 + 16)
+    batch = min(batch or pixels, -(-pixels // parts))
+    return pixels * 96 + parts * (pixels * 64 + ids * 13) + batch * spp * (2 * R.QUEUE_RAY.itemsize + 32 + 16)
 
 
-def check_frame(width: int, height: int, spp: int, batch: int | None = None) -> None:
+def check_frame(width: int, height: int, spp: int, batch: int | None = None, parts: int = 1) -> None:
     """Refuse, before any work, a frame whose ray ids do not fit a queue record's 32-bit id or
     whose arrays do not fit the host's memory."""
+    from rtecl.engine.split import check_parts
     from rtecl.outputs import check_host_memory
 
     pixels = width * height
-    what = f"--width {width} --height {height} --spp {spp}"
+    check_parts(pixels, parts)
+    what = f"--width {width} --height {height} --spp {spp}" + (f" --parts {parts}" if parts > 1 else "")
     ids, id_limit = pixels * (1 + spp), 1 << (8 * R.QUEUE_RAY["id"].itemsize)
     if ids > id_limit:
         raise InputError(f"{what}: {ids:,} rays, more than the {id_limit:,} a frame can number "
                          f"(a queue record's id is {8 * R.QUEUE_RAY['id'].itemsize} bits)")
-    check_host_memory(frame_host_bytes(pixels, spp, batch), f"{what}: a frame of {pixels:,} pixels")
+    at_once = min(parts, os.cpu_count() or 1)
+    check_host_memory(frame_host_bytes(pixels, spp, batch, at_once), f"{what}: a frame of {pixels:,} pixels")
 
 
 @dataclasses.dataclass
@@ -68,12 +74,22 @@ class FrameResult:
     unit_counters: list[dict[str, int]]  # each unit's engine counters
     latency_histogram: np.ndarray  # fills per memory latency bin, all units
     channel_bytes: np.ndarray  # bytes each memory channel moved (where channels are modelled)
+    parts: list[dict] = dataclasses.field(default_factory=list)  # a split frame's bands (rtecl.engine.split)
 
 
-def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool = False,
-              ahead: bool = True, ahead_after: int = STOPS_BEFORE_PREPARING) -> FrameResult:
+def most_rays(shader, pixels: int) -> int:
+    """The most rays ``pixels`` of the shader's frame can trace: a primary ray and every AO
+    sample each."""
+    return pixels * (shader.id_count // shader.n_pixels)
+
+
+def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool | tqdm = False,
+              ahead: bool = True, ahead_after: int = STOPS_BEFORE_PREPARING,
+              pixels: np.ndarray | None = None) -> FrameResult:
     """Trace a whole frame: primary rays of each batch of pixels, then whatever the shader
-    emits, until no queue holds a ray and the engine is idle.
+    emits, until no queue holds a ray and the engine is idle. ``pixels``: the frame's pixels,
+    in the order they are submitted (default: all, in order); ``progress``: show a bar, or
+    count the rays done on one the caller shows.
 
     The shader handles a result at the cycle it left the engine: the rays it emits are stored
     then (or, while the input queue is full, when room frees), and the engine stops wherever a
@@ -89,7 +105,8 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
     # An engine may run several frames: report this one's counts.
     before_rows, before_hist, before_channels = engine.counter_rows(), engine.latency_histogram(), engine.channel_bytes()
     before_launches, before_stops = engine.launches, engine.shade_stops.copy()
-    n_pix = shader.n_pixels
+    pixels = np.arange(shader.n_pixels) if pixels is None else np.asarray(pixels, np.int64)
+    n_pix = len(pixels)
     batch = batch or n_pix
     cycles = engine.config.launch_cycles
     submitted_at = np.full(shader.id_count, -1, np.int64)
@@ -136,13 +153,14 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool =
         bar.update(len(results))
 
     # Progress in rays against the most a frame can have (misses spawn none: it may end early).
-    with tqdm(total=shader.id_count, desc=f"simulate {shader.name}", unit="ray", file=sys.stderr,
-              disable=not progress, leave=False) as bar:
+    own_bar = not isinstance(progress, tqdm)
+    with (tqdm(total=most_rays(shader, n_pix), desc=f"simulate {shader.name}", unit="ray", file=sys.stderr,
+               disable=not progress, leave=False) if own_bar else contextlib.nullcontext(progress)) as bar:
         for first in range(0, n_pix, batch):
-            pixels = np.arange(first, min(n_pix, first + batch))
+            these = pixels[first:first + batch]
             if ahead is not None:
-                ahead.begin(pixels)
-            submit(shader.begin(pixels), engine.now)
+                ahead.begin(these)
+            submit(shader.begin(these), engine.now)
             prepared = start()
             results, stop = engine.finish()
             while True:

@@ -175,7 +175,8 @@ class Engine:
             sets, ways, _ = cfg.cache_geometry(c)
             rt.check_fits(sets * ways * R.CACHE_WAY.itemsize * (1 if c == "l2" else self.units),
                           f"the {c} cache ({c}_kb={getattr(cfg, c + '_kb')})")
-        self.kernel = rt.kernel("engine.cl", "engine_run", self._defines(trace_capacity > 0))
+        # A kernel object of its own: its arguments are this engine's buffers, set once.
+        self.kernel = cl.Kernel(rt.program("engine.cl", self._defines(trace_capacity > 0)), "engine_run")
         ctx = rt.context
         mf = cl.mem_flags
         self.d_image = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
