@@ -276,6 +276,27 @@ def test_launch_length_changes_nothing(rt, shader, treelets):
     np.testing.assert_array_equal(long.image, short.image)
 
 
+@pytest.mark.xfail(strict=True, reason="known bug: with finite memory bandwidth the shader's stores "
+                   "are booked on the channels when a launch admits them, after later fills the last "
+                   "launch booked, so the channels' order and every figure after it depend on where "
+                   "launches end")
+def test_launch_length_changes_nothing_under_finite_bandwidth(rt):
+    sc = BUILTIN_SCENES["room"](0.02)
+    memory = dict(mem_gbs=177.4, mem_channels=6)
+    long, *_ = _frame(rt, sc, "tail", l2=True, launch_cycles=200_000, **memory)
+    short, *_ = _frame(rt, sc, "tail", l2=True, launch_cycles=1_000, **memory)
+    assert _same_but_launches(long, short)[2]
+
+
+def test_launch_length_changes_nothing_with_open_rows(rt):
+    # Without a bandwidth limit only fills use the channels, in cycle order: exact.
+    sc = BUILTIN_SCENES["room"](0.02)
+    long, *_ = _frame(rt, sc, "tail", l2=True, launch_cycles=200_000, mem_row_bytes=2048)
+    short, *_ = _frame(rt, sc, "tail", l2=True, launch_cycles=1_000, mem_row_bytes=2048)
+    n_long, n_short, same = _same_but_launches(long, short)
+    assert n_short > n_long and same
+
+
 def test_stack_overflow_names_the_ray_and_depth_unless_spilled(rt):
     sc = BUILTIN_SCENES["room"](0.02)
     img = build(sc, "bkd")

@@ -54,6 +54,15 @@ def test_ahead_changes_no_counter_and_no_pixel(rt, shader, cfg):
             sum(v for k, v in online.counters.items() if k.startswith("shade_stops_"))
 
 
+@pytest.mark.xfail(strict=True, reason="known bug: with finite memory bandwidth a store the host makes "
+                   "is booked on the channels when the next launch admits it, after later fills, while "
+                   "the engine books a prepared ray's store at once (tests/test_engine.py, the launch "
+                   "length under finite bandwidth)")
+def test_ahead_changes_no_counter_under_finite_bandwidth(rt):
+    ahead, online = _frames(rt, "tail", l2=True, mem_gbs=177.4, mem_channels=6)
+    assert machine_counters(ahead.counters) == machine_counters(online.counters)
+
+
 def test_ahead_in_batches(rt):
     ahead, online = _frames(rt, "continuation", batch=100, treelets=True)
     assert machine_counters(ahead.counters) == machine_counters(online.counters)
