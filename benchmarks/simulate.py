@@ -35,6 +35,7 @@ from rtecl.claims import CONFIGS, check
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine.frame import machine_counters
+from rtecl.engine.split import host_cores
 from rtecl.host.ao import AOParams
 from rtecl.published import CONFERENCE
 
@@ -135,18 +136,18 @@ def speed(names, rt, width, spp, repeat, study_time):
         print(f"\n{sc.name}: {sc.triangle_count:,} triangles, {width}x{width}x{spp}, B-KD tree, on {rt.name}; "
               f"simulated rays per host second, median of {repeat}")
         print(f"{'shader':13} {'L2':>3} {'treelets':>8} {'units':>5} {'rays/host s':>12} {'host s':>7} {'runs':>30}")
-        speeds, exact = {}, {}
+        exact = {}  # the runs of each configuration
         for shader, l2, tl, units in configs:
             cfg = EngineConfig(l2=l2, treelets=tl, units=units)
             simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfg,
                      shader=shader)  # compile and warm up: not timed
             runs = [simulate(sc, img, rt, cam, ao, cfg, shader=shader).record for _ in range(repeat)]
-            sp = statistics.median(r["sim_rays_per_host_s"] for r in runs)
-            speeds[(shader, l2, tl, units)] = sp
             exact[(shader, l2, tl, units)] = runs
+            sp = statistics.median(r["sim_rays_per_host_s"] for r in runs)
             each = " ".join(f"{r['sim_rays_per_host_s'] / 1e3:.0f}k" for r in runs)
             print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if tl else 'off':>8} {units:>5} {sp:>12,.0f} "
                   f"{statistics.median(r['host_s'] for r in runs):>7.2f} {each:>30}", flush=True)
+        speeds = {k: statistics.median(r["sim_rays_per_host_s"] for r in runs) for k, runs in exact.items()}
         base, with_tl = speeds[("tail", True, False, 1)], speeds[("tail", True, True, 1)]
         print(f"{sc.name}: tail L2 on {base:,.0f} rays/host s (gate {SPEED_GATE:,}: "
               f"{'meets' if base >= SPEED_GATE else 'falls short'}); with treelets {with_tl / base:.2f}x of it "
@@ -177,7 +178,7 @@ def split_check(sc, img, rt, cam, ao, repeat, exact):
     each figure moved."""
     import statistics
 
-    print(f"\n{sc.name}: one frame in bands on {os.cpu_count()} cores (--parts, approximate) against the exact "
+    print(f"\n{sc.name}: one frame in bands on {host_cores()} cores (--parts, approximate) against the exact "
           f"model above; host s medians of {repeat}, figure differences (hit rates in points, the rest in %)")
     print(f"{'shader':6} {'treelets':>8} {'parts':>5} {'host s':>7} {'speedup':>7} {'bands host s':>20}  "
           + " ".join(f"{k:>16}" for k in SPLIT_POINTS + SPLIT_PERCENT))

@@ -53,11 +53,23 @@ def as_dict(values: np.ndarray) -> dict[str, int]:
     return {n: int(values[i]) for i, n in enumerate(NAMES)}
 
 
+def is_maximum(name: str) -> bool:
+    """Whether counter ``name`` holds a largest value (``max_``), which combines by ``max``,
+    not by adding."""
+    return name.startswith("max_")
+
+
 def totals(rows: np.ndarray) -> dict[str, int]:
     """The machine's counters from its rows (the shared row, then one per unit): sums, and the
     largest of the ``max_`` ones."""
     out = as_dict(rows.sum(axis=0, dtype=np.uint64))
     for i, n in enumerate(NAMES):
-        if n.startswith("max_"):
+        if is_maximum(n):
             out[n] = int(rows[:, i].max())
     return out
+
+
+def combine(counts: list[dict[str, int]]) -> dict[str, int]:
+    """Counts of several runs as one (by name, host-side counts too): sums, and the largest
+    of the ``max_`` ones."""
+    return {k: max(c[k] for c in counts) if is_maximum(k) else sum(c[k] for c in counts) for k in counts[0]}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
 import sys
 import time
 
@@ -49,7 +48,7 @@ def frame_host_bytes(pixels: int, spp: int, batch: int | None = None, parts: int
 def check_frame(width: int, height: int, spp: int, batch: int | None = None, parts: int = 1) -> None:
     """Refuse, before any work, a frame whose ray ids do not fit a queue record's 32-bit id or
     whose arrays do not fit the host's memory."""
-    from rtecl.engine.split import check_parts
+    from rtecl.engine.split import check_parts, host_cores
     from rtecl.outputs import check_host_memory
 
     pixels = width * height
@@ -59,7 +58,7 @@ def check_frame(width: int, height: int, spp: int, batch: int | None = None, par
     if ids > id_limit:
         raise InputError(f"{what}: {ids:,} rays, more than the {id_limit:,} a frame can number "
                          f"(a queue record's id is {8 * R.QUEUE_RAY['id'].itemsize} bits)")
-    at_once = min(parts, os.cpu_count() or 1)
+    at_once = min(parts, host_cores())
     check_host_memory(frame_host_bytes(pixels, spp, batch, at_once), f"{what}: a frame of {pixels:,} pixels")
 
 
@@ -188,7 +187,7 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
                     prepared = start(stop)
                     results, stop = engine.finish()
     rows = engine.counter_rows()
-    maxima = np.array([n.startswith("max_") for n in counters.NAMES])
+    maxima = np.array([counters.is_maximum(n) for n in counters.NAMES])
     rows = np.where(maxima, rows, rows - before_rows)
     counts = counters.totals(rows)
     finished = int(np.count_nonzero(returned))

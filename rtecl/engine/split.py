@@ -89,11 +89,15 @@ def cut_bands(costs: np.ndarray, parts: int, align: int = EngineConfig.PACKET) -
     return [np.arange(edges[k], edges[k + 1]) for k in range(parts)]
 
 
+def host_cores() -> int:
+    """The host cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def host_threads(rt, parts: int) -> int:
-    """Bands simulated at once: one per host core this process may run on, and no more than
-    the device runs kernels side by side (its compute units)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, min(parts, cores, rt.device.max_compute_units))
+    """Bands simulated at once: one per host core, and no more than the device runs kernels
+    side by side (its compute units)."""
+    return max(1, min(parts, host_cores(), rt.device.max_compute_units))
 
 
 def merge(frames: list[FrameResult], bands: list[np.ndarray], host_s: float) -> FrameResult:
@@ -101,15 +105,10 @@ def merge(frames: list[FrameResult], bands: list[np.ndarray], host_s: float) -> 
     image = np.empty_like(frames[0].image)
     for f, band in zip(frames, bands):
         image[band] = f.image[band]
-    maxima = {n for n in counters.NAMES if n.startswith("max_")}
-
-    def add(dicts):
-        return {k: max(d[k] for d in dicts) if k in maxima else sum(d[k] for d in dicts) for k in dicts[0]}
-
-    units = [add([f.unit_counters[u] for f in frames]) for u in range(len(frames[0].unit_counters))]
+    units = [counters.combine([f.unit_counters[u] for f in frames]) for u in range(len(frames[0].unit_counters))]
     parts = [{"first_pixel": int(b[0]), "pixels": len(b), "rays": f.counters["rays_finished"],
               "cycles": f.cycles, "host_s": f.host_s} for f, b in zip(frames, bands)]
-    return FrameResult(image, add([f.counters for f in frames]), sum(f.cycles for f in frames), host_s, units,
+    return FrameResult(image, counters.combine([f.counters for f in frames]), sum(f.cycles for f in frames), host_s, units,
                        sum(f.latency_histogram for f in frames), sum(f.channel_bytes for f in frames), parts)
 
 
