@@ -99,7 +99,7 @@ ALWAYS_INLINE uint store_prepared(const Machine *machine, EngineState *state, ui
 ALWAYS_INLINE void write_result(const Machine *machine, const Unit *unit, EngineState *state,
                                 __global EngineThread *thread, uint k, ulong now)
 {
-    const uint at = RESULTS_BASE + (state->res_count % RESULT_SLOTS) * RESULT_BYTES;
+    const uint at = RESULTS_BASE + (uint)(state->res_written++ % RESULT_SLOTS) * RESULT_BYTES;
     const uint w = thread->spawn[k];
     memory_transfer(machine, at, RESULT_BYTES + POINTER_BYTES, now);  /* the IO unit's store */
     memory_transfer(machine, at, RESULT_BYTES + POINTER_BYTES, now);  /* the shader's read */
@@ -363,7 +363,9 @@ ALWAYS_INLINE int lane_goes_on(const Machine *machine, const Unit *unit, EngineS
 #endif
 
 /* A finished thread's rays: each is written as a result, or (treelets) stored in the queue of
- * the treelet it needs next. 0, or why the launch must stop (nothing is changed then). */
+ * the treelet it needs next. 0, or why the launch must stop: nothing is changed then, but for a
+ * STORE stop (host_store_due) after a lane's result, where the lanes done are RETIRED and the
+ * next launch goes on with the others. */
 ALWAYS_INLINE uint retire_thread(const Machine *machine, const Unit *unit, EngineState *state,
                                  __global EngineThread *thread, int tid, ulong now)
 {
@@ -373,6 +375,7 @@ ALWAYS_INLINE uint retire_thread(const Machine *machine, const Unit *unit, Engin
 #endif
     for (uint k = 0; k < thread->nrays; ++k) {
         if (thread->lane_state[k] != LANE_ACTIVE) continue;
+        thread->lane_state[k] = LANE_RETIRED;  /* nothing below reads it: a stop resumes past it */
 #if TREELETS
         const int done = (thread->rflags[k] & QUEUE_RAY_ANY_HIT) && thread->hit[k].prim >= 0;
 #if CROSSING_DEFER
@@ -383,6 +386,10 @@ ALWAYS_INLINE uint retire_thread(const Machine *machine, const Unit *unit, Engin
 #endif
 #endif
         write_result(machine, unit, state, thread, k, now);
+        if (host_store_due(state)) {
+            state->shade_cause = SHADE_STORE;
+            return ENGINE_STOP_SHADE;
+        }
     }
     return 0u;
 }

@@ -44,14 +44,14 @@ typedef struct {
 } EngineThread;                                                                       /* 624 B */
 
 typedef struct {
-    ulong now; ulong ring_head; ulong ring_stored; ulong ring_tail;
+    ulong now; ulong ring_head; ulong ring_stored; ulong ring_tail; ulong res_written;
     uint ring_slots; uint capacity; uint res_count; uint res_cap;
     uint host_waiting; uint spawn_exact; uint spawn_bound; uint stop;
     uint error_ray; uint shade_cause; uint active; uint n_treelets;
     uint pool_free; uint pool_used; uint pool_cap; uint queued;
     uint prepared_ids; uint resume_unit; uint chunk_free; uint pool_fresh;
-    uint pool_rest; uint pad;
-} EngineState;                                                                        /* 120 B */
+    uint pool_rest; uint resume_phase;
+} EngineState;                                                                        /* 128 B */
 
 typedef struct { ulong trav_free; ulong geom_free; ulong io_free; uint active; uint pad; } UnitState; /* 32 B */
 typedef struct { ulong free_fp; ulong bytes; uint open_row; uint pad; } MemoryChannel; /* 24 B */

@@ -77,6 +77,23 @@ ALWAYS_INLINE Unseen input_queue_unseen(const EngineState *state)
     return u;
 }
 
+/* Under finite bandwidth a store crosses the channels when it enters the input queue, and a
+ * channel serves in the order it is booked. A store the host owes that would enter now (the
+ * queue has room for it: input_queue_unseen) must be booked before anything the engine books
+ * later, so the launch stops for it at once: after the result that owes it is written, after
+ * the load that makes room for it, and at a launch's start. The next launch admits it first, at
+ * this cycle, in the order a store the engine makes itself (store_prepared) is booked. With
+ * unlimited bandwidth a store books nothing and no such stop is needed. */
+ALWAYS_INLINE int host_store_due(const EngineState *state)
+{
+#if MEM_FP_PER_BYTE
+    const Unseen u = input_queue_unseen(state);
+    return u.coming || u.maybe;
+#else
+    return 0;
+#endif
+}
+
 #if TREELETS
 /* The lazy scheduler's tournament: leaf t holds size << 32 | ~t, so the root is the largest
  * queue, ties to the lowest treelet (host/scheduler.py LazyScheduler is the reference). */

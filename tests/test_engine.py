@@ -276,16 +276,33 @@ def test_launch_length_changes_nothing(rt, shader, treelets):
     np.testing.assert_array_equal(long.image, short.image)
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: with finite memory bandwidth the shader's stores "
-                   "are booked on the channels when a launch admits them, after later fills the last "
-                   "launch booked, so the channels' order and every figure after it depend on where "
-                   "launches end")
-def test_launch_length_changes_nothing_under_finite_bandwidth(rt):
+FINITE_BANDWIDTH = dict(l2=True, mem_gbs=177.4, mem_channels=6)
+
+
+@pytest.mark.parametrize("shader", ["tail", "continuation"])
+@pytest.mark.parametrize("cfg", [
+    dict(),
+    dict(treelets=True, units=2),
+    # A small ring: stores wait on the host, and room freeing for them stops the launch.
+    dict(queue_capacity=64, staging_records=4),
+], ids=["plain", "treelets-2-units", "small-ring"])
+def test_launch_length_changes_nothing_under_finite_bandwidth(rt, shader, cfg):
+    # A store crosses the bandwidth-limited channels when it enters the input queue: the engine
+    # stops for each one the host owes before booking anything later, so the channels serve in
+    # the same order wherever launches end. Result slots are numbered across launches.
     sc = BUILTIN_SCENES["room"](0.02)
-    memory = dict(mem_gbs=177.4, mem_channels=6)
-    long, *_ = _frame(rt, sc, "tail", l2=True, launch_cycles=200_000, **memory)
-    short, *_ = _frame(rt, sc, "tail", l2=True, launch_cycles=1_000, **memory)
-    assert _same_but_launches(long, short)[2]
+    long, *_ = _frame(rt, sc, shader, launch_cycles=200_000, **FINITE_BANDWIDTH, **cfg)
+    short, *_ = _frame(rt, sc, shader, launch_cycles=1_000, **FINITE_BANDWIDTH, **cfg)
+    n_long, n_short, same = _same_but_launches(long, short)
+    assert n_short > n_long and same
+    c = long.record["counters"]
+    assert c["shade_stops_store"] > 0 and c["mem_queue_cycles"] > 0
+
+
+def test_only_finite_bandwidth_stops_for_stores(rt):
+    sc = BUILTIN_SCENES["room"](0.02)
+    run, *_ = _frame(rt, sc, "tail", l2=True, mem_row_bytes=2048)
+    assert run.record["counters"]["shade_stops_store"] == 0
 
 
 def test_launch_length_changes_nothing_with_open_rows(rt):

@@ -54,13 +54,16 @@ def test_ahead_changes_no_counter_and_no_pixel(rt, shader, cfg):
             sum(v for k, v in online.counters.items() if k.startswith("shade_stops_"))
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: with finite memory bandwidth a store the host makes "
-                   "is booked on the channels when the next launch admits it, after later fills, while "
-                   "the engine books a prepared ray's store at once (tests/test_engine.py, the launch "
-                   "length under finite bandwidth)")
-def test_ahead_changes_no_counter_under_finite_bandwidth(rt):
-    ahead, online = _frames(rt, "tail", l2=True, mem_gbs=177.4, mem_channels=6)
+@pytest.mark.parametrize("shader", ["tail", "continuation"])
+@pytest.mark.parametrize("cfg", [dict(), dict(treelets=True), dict(queue_capacity=64, staging_records=4)],
+                         ids=["plain", "treelets", "small-ring"])
+def test_ahead_changes_no_counter_under_finite_bandwidth(rt, shader, cfg):
+    # The engine books a prepared ray's store at once; a store the host makes is booked first
+    # thing in the launch after the stop the engine made for it, at the same point.
+    ahead, online = _frames(rt, shader, l2=True, mem_gbs=177.4, mem_channels=6, **cfg)
     assert machine_counters(ahead.counters) == machine_counters(online.counters)
+    np.testing.assert_array_equal(ahead.image, online.image)
+    assert ahead.counters["stored_ahead"] > 0
 
 
 def test_ahead_in_batches(rt):

@@ -169,8 +169,10 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
                     # where it would need them, and every counter is as if it had waited.
                     # With rays prepared, results that leave the host rays to store are shaded
                     # first instead, where the input queue's ring has room for those rays: a
-                    # launch beside them could store none itself.
-                    if not prepared or not engine.room_for(sum(R.SpawnWord.owed(results))):
+                    # launch beside them could store none itself. So are results whose stores
+                    # would stop the next launch at once (finite bandwidth).
+                    owed = sum(R.SpawnWord.owed(results))
+                    if not engine.stops_for_stores(owed) and not (prepared and engine.room_for(owed)):
                         following_prepared = start(stop)
                         shade(results, prepared)
                         following, stop = engine.finish()

@@ -159,6 +159,9 @@ class Engine:
         # chip, the rest is memory traffic.
         self.stack_cap = max(cfg.stack_entries, deepest + 1) if cfg.stack_spill else cfg.stack_entries
         self.ring_slots = cfg.queue_capacity + cfg.staging_records
+        #: Whether the shader's stores cross bandwidth-limited channels: then a launch stops for
+        #: each one due before it books anything later (ShadeCause.STORE).
+        self._books_stores = self.mem_fp_per_byte() > 0
         self.units = cfg.units
         self.res_cap = RESULT_BUFFER + R.PACKET * cfg.threads * cfg.units
         self.pool_cap = (pool_capacity or POOL_START) if cfg.treelets else 1
@@ -465,6 +468,14 @@ class Engine:
         ring after the stores waiting on the host: then the engine may store the next ones."""
         s = self.state[0]
         return rays > 0 and self.host_waiting + rays <= self.ring_slots - int(s["ring_tail"] - s["ring_head"])
+
+    def stops_for_stores(self, rays: int) -> bool:
+        """Whether a launch started now would stop at once for ``rays`` stores the host owes and
+        those it holds: under finite bandwidth, where the input queue has room for them
+        (kernels/engine_queues.h host_store_due)."""
+        s = self.state[0]
+        return (self._books_stores and rays + self.host_waiting > 0
+                and int(s["ring_tail"] - s["ring_head"]) < self.config.queue_capacity)
 
     def counted_sizes(self) -> dict[str, int]:
         """Bytes counted per record moved through main memory (``records.counted_sizes``)."""

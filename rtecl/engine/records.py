@@ -89,11 +89,15 @@ CHUNK_SLOTS = QUEUE_CHUNK.fields["slot"][0].shape[0]
 #: A queue's head or tail index (4 B): one is written for every record moved in or out.
 QUEUE_POINTER = np.dtype(U4)
 
-#: Registers the units share, between launches (120 B). The input queue is a ring of
+#: Registers the units share, between launches (128 B). The input queue is a ring of
 #: ``ring_slots`` QUEUE_RAY records with monotonic counts: ``[ring_head, ring_stored)`` are
 #: stored in the queue (at most ``capacity``), ``[ring_stored, ring_tail)`` wait for room on
-#: the device, and ``host_waiting`` more on the host. The results written since the host last
-#: shaded make the shader store ``spawn_exact`` rays and at most ``spawn_bound`` more.
+#: the device, and ``host_waiting`` more on the host. ``res_count`` results are in the result
+#: buffer for the host (it empties it at each launch); ``res_written`` results were ever
+#: written: the next goes to slot ``res_written % res_cap`` of the machine's result queue, the
+#: address its transfer books (kernels/engine_io.h write_result), wherever launches end. The
+#: results written since the host last shaded make the shader store ``spawn_exact`` rays and at
+#: most ``spawn_bound`` more.
 #: ``stop`` says why the last launch returned (EngineStop), ``shade_cause`` what a SHADE stop
 #: waits for (ShadeCause); ``error_ray`` names the ray of an error. Treelets: ``active`` the
 #: treelet the lazy scheduler's units load from (0xFFFFFFFF: none); the pool's free records
@@ -102,18 +106,20 @@ QUEUE_POINTER = np.dtype(U4)
 #: ``pool_used`` records are in use, ``queued`` rays in the treelet queues.
 #: ``prepared_ids``: ray ids below it may have rays prepared ahead (Engine.prepare);
 #: ``resume_unit``: the unit a launch stopped in (the units before it have run its last cycle);
+#: ``resume_phase``: 0, or that unit had done its IO unit's part of that cycle (a STORE stop
+#: after a load; kernels/engine.cl unit_cycle keeps which passes were due then);
 #: ``chunk_free``: the first free QUEUE_CHUNK.
 ENGINE_STATE = record_dtype(
     [
-        ("now", U8), ("ring_head", U8), ("ring_stored", U8), ("ring_tail", U8),
+        ("now", U8), ("ring_head", U8), ("ring_stored", U8), ("ring_tail", U8), ("res_written", U8),
         ("ring_slots", U4), ("capacity", U4), ("res_count", U4), ("res_cap", U4),
         ("host_waiting", U4), ("spawn_exact", U4), ("spawn_bound", U4), ("stop", U4),
         ("error_ray", U4), ("shade_cause", U4), ("active", U4), ("n_treelets", U4),
         ("pool_free", U4), ("pool_used", U4), ("pool_cap", U4), ("queued", U4),
         ("prepared_ids", U4), ("resume_unit", U4), ("chunk_free", U4), ("pool_fresh", U4),
-        ("pool_rest", U4), ("pad", U4),
+        ("pool_rest", U4), ("resume_phase", U4),
     ],
-    8 * 4 + 4 * 22,
+    8 * 5 + 4 * 22,
 )
 
 #: One unit's registers between launches (32 B): when its traversal unit, geometry unit and IO
@@ -186,6 +192,9 @@ class ShadeCause(enum.IntEnum):
     DECISION = 0  #: a scheduler decision
     LOAD = 1  #: a thread that would find fewer than 4 rays in the input queue
     IDLE = 2  #: idle threads, and no queue holds a ray
+    #: finite memory bandwidth: a store the host owes would enter the input queue now, so it
+    #: crosses the channels before anything the engine books later (kernels/engine_queues.h)
+    STORE = 3
 
 
 class ThreadState(enum.IntEnum):
@@ -203,6 +212,7 @@ class LaneState(enum.IntEnum):
     EMPTY = 0  #: no ray in this lane
     ACTIVE = 1  #: the ray is in the thread
     STORED = 2  #: the ray stopped at a treelet boundary and is stored in a queue
+    RETIRED = 3  #: its thread finished: its result is written, or it is stored for its next treelet
 
 
 class TraceKind(enum.IntEnum):
