@@ -10,7 +10,8 @@ the treelet partitions (greedy, cost, merged: count, mean fill, quartiles); both
 L2 off/on on the B-KD tree, without treelets (Table 1) and with treelets and the lazy scheduler
 (Table 2), for Conference beside the published figures; the claims of SPEC §6; host time with
 treelets against without (limit 2x). For the first scene: latency and rays in flight against the
-input queue's capacity for both shaders, and a check that launches 10x shorter change no counter.
+input queue's capacity for both shaders, and a check that launches of 20,000 cycles change no
+counter.
 
 ``--speed``: the simulator's own speed (issue 8's gates), medians of ``--repeat`` runs: simulated
 rays per host second for every shader x L2 x treelets configuration and for 8 units, per scene;
@@ -34,6 +35,7 @@ from rtecl.catalog import find_scene_file, load_scene
 from rtecl.claims import CONFIGS, check
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
+from rtecl.engine import machine as M
 from rtecl.engine.frame import machine_counters
 from rtecl.engine.split import host_cores
 from rtecl.host.ao import AOParams
@@ -101,8 +103,13 @@ def capacity_sweep(sc, img, rt, cam, ao):
                   f"{r['rays_in_flight_mean']:>15,.0f} {r['throughput_mrays']:>8.1f}", flush=True)
 
 
+def rt_launch(rt) -> int:
+    """The default launch length on ``rt``'s device (Engine.launch_cycles)."""
+    return M.CPU_LAUNCH if rt.is_cpu else M.GPU_LAUNCH
+
+
 def launch_check(sc, img, rt, cam, ao, by):
-    print("\nlaunch length 10x shorter (20,000 instead of 200,000 cycles), treelets on:")
+    print(f"\nlaunches of 20,000 cycles instead of the default ({rt_launch(rt):,} on this device), treelets on:")
     for shader, l2 in CONFIGS[::3]:
         base = by[(shader, l2, True)]
         rec = simulate(sc, img, rt, cam, ao, EngineConfig(l2=l2, treelets=True, launch_cycles=20_000),

@@ -2,6 +2,7 @@
 LRU model on recorded request traces, and timings worked out by hand from the spec's latencies."""
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine.frame import ConservationError, machine_counters, run_frame
 from rtecl.engine.lru_reference import replay
+from rtecl.engine import machine as M
 from rtecl.engine.machine import Engine, EngineStackOverflow
 from rtecl.host.ao import AOParams
 from rtecl.host.shaders import SHADERS, queue_records
@@ -255,6 +257,30 @@ def test_deterministic(rt):
     assert c.record["counters"] != a.record["counters"]
 
 
+@pytest.mark.parametrize("treelets", [False, True])
+def test_host_speed_changes_nothing(rt, treelets):
+    # The results shade on a thread of their own while the engine runs on, and are handed over
+    # where the engine's stops say: a host ten times slower changes no count, host-side ones
+    # (launches, stops) included.
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=24, height=16)
+    img = build(sc, "bkd")
+    counts = []
+    for delay in (0.0, 0.002):
+        sh = SHADERS["tail"](sc, cam.rays(), AOParams(spp=4))
+        shade = sh.shade
+
+        def slow(results, ahead=False, shade=shade, delay=delay):
+            time.sleep(delay)
+            return shade(results, ahead=ahead)
+
+        sh.shade = slow
+        counts.append(run_frame(Engine(img, rt, EngineConfig(l2=True, treelets=treelets, launch_cycles=2_000)),
+                                sh).counters)
+    assert counts[0] == counts[1]
+    assert counts[0]["launches"] > 20
+
+
 def _same_but_launches(a, b):
     """Launches of each and whether every other counter is equal; the stops for shading, like
     the launches, depend on when the host shades."""
@@ -303,6 +329,12 @@ def test_only_finite_bandwidth_stops_for_stores(rt):
     sc = BUILTIN_SCENES["room"](0.02)
     run, *_ = _frame(rt, sc, "tail", l2=True, mem_row_bytes=2048)
     assert run.record["counters"]["shade_stops_store"] == 0
+
+
+def test_launch_length_by_device(rt):
+    img = build(BUILTIN_SCENES["tiny"](), "bkd")
+    assert Engine(img, rt).launch_cycles == (M.CPU_LAUNCH if rt.is_cpu else M.GPU_LAUNCH)
+    assert Engine(img, rt, EngineConfig(launch_cycles=5_000)).launch_cycles == 5_000
 
 
 def test_launch_length_changes_nothing_with_open_rows(rt):

@@ -18,7 +18,7 @@ SPEC = {
     "mem_channels": 1, "mem_gbs": 0.0, "mem_row_bytes": 0, "mem_row_hit": 545, "mem_row_miss": 600,
     "treelets": False,
     "treelet_partition": "cost", "treelet_charge": 0.01, "treelet_crossing": "stop",
-    "ray_stack_entries": 64, "scheduler": "lazy", "treelet_kb": 0, "launch_cycles": 200_000,
+    "ray_stack_entries": 64, "scheduler": "lazy", "treelet_kb": 0, "launch_cycles": 0,
     "queue_capacity": 1 << 18, "staging_records": 1 << 16,
 }
 
@@ -118,7 +118,7 @@ def test_toml_unparsable_and_missing(tmp_path):
     ({"trav_latency": 0}, ["trav_latency=0"]),
     ({"geom_latency": 0}, ["geom_latency=0"]),
     ({"geom_cycles_per_ray": 0}, ["geom_cycles_per_ray=0"]),
-    ({"launch_cycles": 0}, ["launch_cycles=0"]),
+    ({"launch_cycles": -1}, ["launch_cycles=-1"]),
     ({"queue_capacity": 0}, ["queue_capacity=0", "at least 1"]),
     ({"staging_records": 0}, ["staging_records=0", "at least 1"]),
     ({"treelet_partition": "best"}, ["treelet_partition='best'", "cost, greedy, merged"]),

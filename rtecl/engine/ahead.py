@@ -23,8 +23,9 @@ from rtecl.trace import Tracer
 
 
 #: Stops for shading of a batch after which its rays are prepared: each stop is a round trip
-#: to the host (about 0.3-0.5 ms here), preparing a 512x512 frame's rays about a second, so a
-#: batch that stops only now and then is shaded online throughout.
+#: to the host (1.4-3 ms of host time on Conference 512x512x16 with treelets), preparing its
+#: rays 0.2 s at the 256th stop and 0.7 s at the 16th (more pixels are left; 16 and 64 made
+#: that frame 15-25% slower), so a batch that stops only now and then is shaded online.
 STOPS_BEFORE_PREPARING = 256
 
 
@@ -46,6 +47,10 @@ class ShadingAhead:
     def begin(self, pixels: np.ndarray) -> None:
         """A new batch of pixels (the last one is done)."""
         self.pixels, self.live, self.stops = pixels, False, 0
+
+    def prepares_at_next_stop(self) -> bool:
+        """Whether ``stopped`` will prepare the batch's rays when next called."""
+        return not self.live and self.stops + 1 >= self.after_stops
 
     def stopped(self, submitted_at: np.ndarray) -> None:
         """The last launch stopped for shading (the engine is idle): at the batch's

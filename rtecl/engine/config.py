@@ -25,7 +25,7 @@ _MINIMUM = {
     "threads": (1, "thread"), "stack_entries": (1, "stack entry"), "trav_latency": (1, "cycle"),
     "geom_latency": (1, "cycle"), "trav_planes_per_cycle": (0, "plane tests"),
     "geom_cycles_per_ray": (1, "cycle"), "geom_index_cycles": (0, "cycles"), "l2_latency": (0, "cycles"), "mem_latency": (0, "cycles"),
-    "io_latency": (0, "cycles"), "launch_cycles": (1, "cycle"), "queue_capacity": (1, "ray record"),
+    "io_latency": (0, "cycles"), "launch_cycles": (0, "cycles"), "queue_capacity": (1, "ray record"),
     "staging_records": (1, "ray record"), "treelet_kb": (0, "kB"), "ray_stack_entries": (1, "entry"),
     "units": (1, "unit"), "io_cycles_per_thread": (1, "cycle"), "mem_channels": (1, "channel"),
     "mem_row_bytes": (0, "bytes"), "mem_row_hit": (0, "cycles"), "mem_row_miss": (0, "cycles"),
@@ -132,8 +132,10 @@ class EngineConfig:
     scheduler: str = _field("lazy", "name", "treelet scheduler (host/scheduler.py SCHEDULERS): "
                             "lazy (all units on one queue, the design's), lazy-per-unit, largest")
     treelet_kb: int = _field(0, "kB", "treelet budget; 0: the L1 node cache size (spec default)")
-    launch_cycles: int = _field(200_000, "cycles", "cycles one kernel launch simulates before the "
-                                "host shades the results (simulator choice: 200000)")
+    launch_cycles: int = _field(0, "cycles", "cycles one kernel launch simulates before the "
+                                "host reads the results; 0: by device, 2000000 on a CPU, 200000 "
+                                "on a GPU, where one work-item's long launch could meet a display "
+                                "driver's watchdog (simulator choice; no count depends on it)")
     queue_capacity: int = _field(1 << 18, "ray records", "rays the input queue in global memory "
                                  "holds; when it is full the shader's store waits, and a ray's "
                                  "latency counts from its store (SPEC §4); 262144: all primary "

@@ -13,6 +13,7 @@ from tqdm import tqdm
 from rtecl.engine import counters
 from rtecl.engine import records as R
 from rtecl.engine.ahead import STOPS_BEFORE_PREPARING, ShadingAhead
+from rtecl.engine.host_shading import HostShading, Spawned, needed
 from rtecl.engine.machine import Engine
 from rtecl.errors import InputError, RteclError
 
@@ -93,6 +94,8 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
     The shader handles a result at the cycle it left the engine: the rays it emits are stored
     then (or, while the input queue is full, when room frees), and the engine stops wherever a
     decision could depend on them, so their timing does not depend on when the host shades.
+    The results shade on a thread of their own while the engine runs on, handed over where the
+    engine's stops say (rtecl.engine.host_shading), so no count depends on the host's speed.
     With ``ahead`` (where the shader ``can_prepare``), at a batch's ``ahead_after``-th stop for
     shading the shader makes the batch's rays still to come, from its primary hits as the
     functional kernel finds them (rtecl.engine.ahead), and the engine stores each at its
@@ -107,7 +110,7 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
     pixels = np.arange(shader.n_pixels) if pixels is None else np.asarray(pixels, np.int64)
     n_pix = len(pixels)
     batch = batch or n_pix
-    cycles = engine.config.launch_cycles
+    cycles = engine.launch_cycles
     submitted_at = np.full(shader.id_count, -1, np.int64)
     returned = np.zeros(shader.id_count, np.uint8)
     submitted = stored_ahead = results_seen = 0
@@ -129,65 +132,73 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
         """Queue a launch (the last one stopped for ``after``); whether it has the batch's
         prepared rays."""
         if ahead is not None and after == R.EngineStop.SHADE:
+            if ahead.prepares_at_next_stop():
+                shading.all()  # the shader's state must be settled to prepare from it
             ahead.stopped(submitted_at)
         engine.start(cycles)
         return ahead is not None and ahead.live
 
-    def shade(results, prepared):
-        nonlocal stored_ahead, results_seen
+    def shade(results, prepared) -> Spawned:
+        """On the shading thread: account for the results and make the rays they spawn."""
+        nonlocal results_seen
         # A duplicate within one batch counts once here: results_seen counts every return.
         returned[results["id"].astype(np.int64)] += 1
         results_seen += len(results)
         if prepared:
             shader.shade(results, ahead=True)
             rays, at, by_engine = ahead.spawned(results)
-            stored_ahead += int(by_engine.sum())
-            submit(rays[by_engine], at[by_engine], by_engine=True)
-            if not by_engine.all():
-                submit(rays[~by_engine], at[~by_engine])
-        else:
-            spawned, stored_at = shader.shade(results)
-            if len(spawned):
-                submit(spawned, stored_at)
+            return [(rays[by_engine], at[by_engine], True), (rays[~by_engine], at[~by_engine], False)]
+        spawned, stored_at = shader.shade(results)
+        return [(spawned, stored_at, False)]
+
+    def hand_over(results, owed, spawned: Spawned) -> int:
+        """Between launches: submit what shading ``results`` gave; the rays the host submitted."""
+        nonlocal stored_ahead
+        by_host = 0
+        for rays, at, by_engine in spawned:
+            if len(rays):
+                submit(rays, at, by_engine)
+            if by_engine:
+                stored_ahead += len(rays)
+            else:
+                by_host += len(rays)
+        engine.shaded(results, owed)
         bar.update(len(results))
+        return by_host
 
     # Progress in rays against the most a frame can have (misses spawn none: it may end early).
     own_bar = not isinstance(progress, tqdm)
     with (tqdm(total=most_rays(shader, n_pix), desc=f"simulate {shader.name}", unit="ray", file=sys.stderr,
-               disable=not progress, leave=False) if own_bar else contextlib.nullcontext(progress)) as bar:
+               disable=not progress, leave=False) if own_bar else contextlib.nullcontext(progress)) as bar, \
+            HostShading(shade, hand_over) as shading:
         for first in range(0, n_pix, batch):
             these = pixels[first:first + batch]
             if ahead is not None:
                 ahead.begin(these)
             submit(shader.begin(these), engine.now)
             prepared = start()
-            results, stop = engine.finish()
             while True:
-                if len(results):
-                    # The next launch runs while the host shades these results: the rays they
-                    # spawn count as coming until they are handed over, so the engine stops
-                    # where it would need them, and every counter is as if it had waited.
-                    # With rays prepared, results that leave the host rays to store are shaded
-                    # first instead, where the input queue's ring has room for those rays: a
-                    # launch beside them could store none itself. So are results whose stores
-                    # would stop the next launch at once (finite bandwidth).
-                    owed = sum(R.SpawnWord.owed(results))
-                    if not engine.stops_for_stores(owed) and not (prepared and engine.room_for(owed)):
-                        following_prepared = start(stop)
-                        shade(results, prepared)
-                        following, stop = engine.finish()
-                        engine.shaded(results)
-                    else:
-                        shade(results, prepared)
-                        engine.shaded(results)
-                        following_prepared = start(stop)
-                        following, stop = engine.finish()
-                    results, prepared = following, following_prepared
-                elif stop == R.EngineStop.IDLE and engine.queued == 0:
+                # The results shade while the engine runs on; the rays they spawn count as
+                # coming until they are handed over, and the engine stops wherever it needs
+                # them, so every counter is as if the host had shaded each result at once.
+                results, stop = engine.finish()
+                need = needed(stop, engine.shade_cause)
+                if not need and not prepared and not engine.books_stores:
+                    prepared = start(stop)  # it needs nothing from them: it goes first
+                    shading.put(results, False)
+                    continue
+                owed = R.SpawnWord.owed(results)
+                total = shading.owed + sum(owed)
+                # With rays prepared, results that leave the host rays to store are handed over
+                # at once where the input queue's ring has room for them: until then the engine
+                # can store none of the prepared rays itself. Under finite bandwidth, stores the
+                # queue has room for would stop the next launch at once.
+                if engine.stops_for_stores(total) or (prepared and engine.room_for(total)):
+                    need = "all"
+                shading.settle(results, prepared, owed, need)
+                if stop == R.EngineStop.IDLE and engine.queued == 0 and not len(shading):
                     break
-                else:
-                    prepared = start(stop)
-                    results, stop = engine.finish()
+                prepared = start(stop)
     rows = engine.counter_rows()
     maxima = np.array([counters.is_maximum(n) for n in counters.NAMES])
     rows = np.where(maxima, rows, rows - before_rows)

@@ -46,6 +46,13 @@ POOL_RESERVE = 1 << 22
 #: Results one launch can write before the host must read them.
 RESULT_BUFFER = 1 << 16
 
+#: Cycles a launch simulates by default (EngineConfig.launch_cycles = 0). Fewer launches cost
+#: less host time (each is 0.3-1 ms of the host's between kernels on PoCL); no count depends on
+#: it. On a GPU one work-item runs the whole machine, so a launch lasts longer than on a CPU,
+#: and a display driver's watchdog may end a kernel after a few seconds.
+CPU_LAUNCH = 2_000_000
+GPU_LAUNCH = 200_000
+
 #: Bins of each unit's memory latency histogram (kernels/engine_memory.h latency_bin): 1-cycle
 #: bins below 8192 cycles, then 64 per octave up to 2**64.
 LATENCY_BINS = 8192 + 51 * 64
@@ -161,7 +168,7 @@ class Engine:
         self.ring_slots = cfg.queue_capacity + cfg.staging_records
         #: Whether the shader's stores cross bandwidth-limited channels: then a launch stops for
         #: each one due before it books anything later (ShadeCause.STORE).
-        self._books_stores = self.mem_fp_per_byte() > 0
+        self.books_stores = self.mem_fp_per_byte() > 0
         self.units = cfg.units
         self.res_cap = RESULT_BUFFER + R.PACKET * cfg.threads * cfg.units
         self.pool_cap = (pool_capacity or POOL_START) if cfg.treelets else 1
@@ -469,12 +476,24 @@ class Engine:
         s = self.state[0]
         return rays > 0 and self.host_waiting + rays <= self.ring_slots - int(s["ring_tail"] - s["ring_head"])
 
+    @property
+    def launch_cycles(self) -> int:
+        """Cycles a launch simulates at most: the configured ones, or by device (0): CPU_LAUNCH
+        on a CPU, GPU_LAUNCH on a GPU."""
+        return self.config.launch_cycles or (CPU_LAUNCH if self.rt.is_cpu else GPU_LAUNCH)
+
+    @property
+    def shade_cause(self) -> R.ShadeCause | None:
+        """What the last launch stopped for shading for (None: it did not)."""
+        s = self.state[0]
+        return R.ShadeCause(int(s["shade_cause"])) if int(s["stop"]) == R.EngineStop.SHADE else None
+
     def stops_for_stores(self, rays: int) -> bool:
         """Whether a launch started now would stop at once for ``rays`` stores the host owes and
         those it holds: under finite bandwidth, where the input queue has room for them
         (kernels/engine_queues.h host_store_due)."""
         s = self.state[0]
-        return (self._books_stores and rays + self.host_waiting > 0
+        return (self.books_stores and rays + self.host_waiting > 0
                 and int(s["ring_tail"] - s["ring_head"]) < self.config.queue_capacity)
 
     def counted_sizes(self) -> dict[str, int]:
@@ -582,12 +601,13 @@ class Engine:
                 f"stack_spill to spill to memory")
         return results, stop
 
-    def shaded(self, results: np.ndarray) -> None:
+    def shaded(self, results: np.ndarray, owed: tuple[int, int] | None = None) -> None:
         """The shader has handled ``results`` and handed over (``submit``) every ray they
-        spawn: those no longer count as coming. Not while a launch runs."""
+        spawn: those no longer count as coming (``owed``: their ``SpawnWord.owed``, if the
+        caller has it). Not while a launch runs."""
         if self._in_flight is not None:
             raise RuntimeError("a launch is running: finish it first")
-        exact, bound = R.SpawnWord.owed(results)
+        exact, bound = R.SpawnWord.owed(results) if owed is None else owed
         s = self.state[0]
         s["spawn_exact"] = int(s["spawn_exact"]) - exact
         s["spawn_bound"] = int(s["spawn_bound"]) - bound
