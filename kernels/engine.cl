@@ -108,7 +108,7 @@ ALWAYS_INLINE int no_rays(const Machine *machine, const EngineState *state)
 /* The cycles at which each of a unit's parts can act next. */
 typedef struct { ulong trav, geom, done, io; } NextEvents;
 
-ALWAYS_INLINE NextEvents next_events(const Waiting *w, __global const UnitState *regs, ulong now, int queue_empty)
+ALWAYS_INLINE NextEvents next_events(const Waiting *w, const UnitState *regs, ulong now, int queue_empty)
 {
     NextEvents e;
     const ulong t_trav = tree_next(w->tree[WAIT_TRAV]), t_geom = tree_next(w->tree[WAIT_GEOM]);
@@ -134,7 +134,7 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineSt
                               const NextEvents *e, ulong now)
 {
     __global EngineThread *threads = unit->threads;
-    __global UnitState *regs = unit->regs;
+    UnitState *regs = unit->regs;
     uint stop = 0u;
     const uint resumed = state->resume_phase;
     const uint due = resumed ? resumed : (e->trav <= now ? PHASE_TRAV_DUE : 0u) | (e->geom <= now ? PHASE_GEOM_DUE : 0u);
@@ -239,12 +239,16 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
      * runs: stores to them cannot alias the machine's buffers. */
     ulong unit_counters[UNITS * N_COUNTERS];
     for (uint i = 0; i < UNITS * N_COUNTERS; ++i) unit_counters[i] = counters[N_COUNTERS + i];
+    /* So are their registers, read and written at every event (schedulers share `active`, in
+     * unit_regs). */
+    UnitState regs[UNITS];
+    for (uint u = 0; u < UNITS; ++u) regs[u] = unit_regs[u];
     EngineState state = *state_buffer;
     ulong now = state.now;
     uint stop = 0u;
     for (uint u = 0; u < UNITS; ++u) {
         const ulong t0 = (ulong)u * THREADS;
-        units[u] = (Unit){u, unit_regs + u, unit_counters + u * N_COUNTERS, latency_histogram + u * LATENCY_BINS,
+        units[u] = (Unit){u, regs + u, unit_counters + u * N_COUNTERS, latency_histogram + u * LATENCY_BINS,
                           l1_node + u * L1N_SETS * L1N_WAYS, l1_vertex + u * L1V_SETS * L1V_WAYS,
                           threads + t0, stacks + t0 * STACK_CAP, lane_stacks + t0 * 4 * RAY_STACK};
         Waiting *w = waiting + u;
@@ -289,7 +293,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
         /* Cycles [now, until) in which a unit issues nothing, by cause: some thread waiting for
          * a cache fill first, else idle threads that find no ray, else other (pipeline latency). */
         for (uint u = 0; u < UNITS; ++u) {
-            __global UnitState *regs = units[u].regs;
+            UnitState *regs = units[u].regs;
             const uint cause = waiting[u].n_mem ? 0u : (waiting[u].n_idle && queue_empty) ? 1u : 2u;
             const ulong trav_idle = until > MAX(now, regs->trav_free) ? until - MAX(now, regs->trav_free) : 0;
             const ulong geom_idle = until > MAX(now, regs->geom_free) ? until - MAX(now, regs->geom_free) : 0;
@@ -312,4 +316,9 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     state.stop = stop;
     *state_buffer = state;
     for (uint i = 0; i < UNITS * N_COUNTERS; ++i) counters[N_COUNTERS + i] = unit_counters[i];
+    for (uint u = 0; u < UNITS; ++u) {
+        unit_regs[u].trav_free = regs[u].trav_free;
+        unit_regs[u].geom_free = regs[u].geom_free;
+        unit_regs[u].io_free = regs[u].io_free;
+    }
 }

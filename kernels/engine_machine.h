@@ -47,7 +47,8 @@ typedef struct {
 /* One unit: its registers, its counters, its caches and its threads. */
 typedef struct {
     uint index;
-    __global UnitState *regs;
+    UnitState *regs;  /* a copy in private memory for the launch (engine_run); the treelet its
+                       * IO unit loads from (`active`) is read and written in unit_regs */
     ulong *counters;  /* a copy in private memory for the launch (engine_run) */
     __global ulong *latency_histogram;
     __global CacheWay *l1_node, *l1_vertex;

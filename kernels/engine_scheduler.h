@@ -68,7 +68,7 @@ ALWAYS_INLINE uint schedule(const Machine *machine, EngineState *state, const Un
 #if SCHEDULER == 0
     const uint active = state->active;
 #else
-    const uint active = unit->regs->active;
+    const uint active = machine->unit_regs[unit->index].active;
 #endif
     const uint root = treelet_queue_size(machine, state, 0u) + u.coming;
 #if SCHEDULER != 2
@@ -99,7 +99,7 @@ ALWAYS_INLINE uint schedule(const Machine *machine, EngineState *state, const Un
 #if SCHEDULER == 0
     state->active = chosen;
 #else
-    unit->regs->active = chosen;
+    machine->unit_regs[unit->index].active = chosen;
 #endif
     return chosen;
 }
