@@ -22,11 +22,21 @@ from rtecl.errors import RteclError
 from rtecl.trace import Tracer
 
 
-#: Stops for shading of a batch after which its rays are prepared: each stop is a round trip
-#: to the host (1.4-3 ms of host time on Conference 512x512x16 with treelets), preparing its
-#: rays 0.2 s at the 256th stop and 0.7 s at the 16th (more pixels are left; 16 and 64 made
-#: that frame 15-25% slower), so a batch that stops only now and then is shaded online.
+#: Stops for shading of a batch after which its rays are prepared. Each stop is a round trip to
+#: the host, and preparing costs what shading the rays left would (Conference 512x512x16: 0.2 s
+#: at the 256th stop with treelets, 0.7 s at the 16th, where more pixels are left). Without
+#: treelets a batch stops only now and then (continuations there: 82 stops in 87 launches, cheap
+#: ones; preparing at the 16th stop made that frame 15% slower): 256. With treelets the scheduler
+#: empties the root treelet's queue and nearly every launch stops until the host has shaded its
+#: primary hits (3-4.5 ms a stop): 16 (the tail frame took 7.6-7.8 s against 8.2-9.1 s at the
+#: 256th stop; continuations the same either way).
 STOPS_BEFORE_PREPARING = 256
+STOPS_BEFORE_PREPARING_TREELETS = 16
+
+
+def stops_before_preparing(engine: Engine) -> int:
+    """The stops for shading after which a batch on ``engine`` is prepared, by default."""
+    return STOPS_BEFORE_PREPARING_TREELETS if engine.config.treelets else STOPS_BEFORE_PREPARING
 
 
 class ShadingAhead:
@@ -35,10 +45,12 @@ class ShadingAhead:
     frames without treelets never stop until their last rays: preparing would only cost), and
     handed to the engine then, between launches."""
 
-    def __init__(self, engine: Engine, shader, after_stops: int = STOPS_BEFORE_PREPARING):
-        self.engine, self.shader, self.after_stops = engine, shader, max(1, after_stops)
+    def __init__(self, engine: Engine, shader, after_stops: int | None = None):
+        self.engine, self.shader = engine, shader
+        self.after_stops = max(1, stops_before_preparing(engine) if after_stops is None else after_stops)
         self.tracer = None  # made when first needed: most frames need none
         self.records = np.zeros(0, R.QUEUE_RAY)
+        self.ids = np.zeros(0, np.uint32)  # the records' ids
         self.pixels = np.zeros(0, np.int64)
         self.stops = 0
         #: Whether launches started now find the batch's rays in the engine.
@@ -63,13 +75,16 @@ class ShadingAhead:
         self.tracer = self.tracer or Tracer(self.engine.image, self.engine.rt)
         hits = self.tracer.trace(self.shader.primary[self.pixels])
         parents, first, self.records = self.shader.prepare(self.pixels, hits.t, hits.prim)
+        self.ids = np.ascontiguousarray(self.records["id"])
         keep = submitted_at[self.records["id"][first].astype(np.int64)] < 0
         self.engine.prepare(self.shader.id_count, parents[keep], first[keep], self.records)
         self.live = True
 
-    def spawned(self, results: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def spawned(self, results: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
         """The prepared rays of ``results`` from launches that had them, in the order of their
-        results: (records, the cycle each was stored, whether the engine stored it)."""
+        results: (the ids of those the engine stored itself, the cycle each was stored), and
+        (the records of those the host is to store, their cycles). Only the host's are copied:
+        the engine stores most, and their records would only be counted."""
         ids = results["id"].astype(np.int64)
         first = self.engine.spawn_first[ids]
         n = R.SpawnWord.spawned(results)
@@ -79,4 +94,5 @@ class ShadingAhead:
         total = int(n.sum())
         idx = np.repeat(first.astype(np.int64), n) + np.arange(total) - np.repeat(np.cumsum(n) - n, n)
         by_engine = np.repeat((results["spawn"] & R.SpawnWord.STORED) != 0, n)
-        return self.records[idx], np.repeat(results["cycle"].astype(np.int64), n), by_engine
+        at = np.repeat(results["cycle"].astype(np.int64), n)
+        return (self.ids[idx[by_engine]], at[by_engine]), (self.records[idx[~by_engine]], at[~by_engine])

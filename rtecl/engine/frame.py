@@ -12,7 +12,7 @@ from tqdm import tqdm
 
 from rtecl.engine import counters
 from rtecl.engine import records as R
-from rtecl.engine.ahead import STOPS_BEFORE_PREPARING, ShadingAhead
+from rtecl.engine.ahead import ShadingAhead
 from rtecl.engine.host_shading import HostShading, Spawned, needed
 from rtecl.engine.machine import Engine
 from rtecl.errors import InputError, RteclError
@@ -40,10 +40,10 @@ def frame_host_bytes(pixels: int, spp: int, batch: int | None = None, parts: int
     rtecl.engine.split), the shader's primary hit and AO frame per pixel (64 B), the frame
     loop's submit cycle and return count per ray id and the prepared rays' links (13 B); and
     one batch's AO rays as queue records with their float32 rays and sample indices, once as
-    the shader makes them and once prepared ahead."""
+    the shader makes them and once prepared ahead (with their ids)."""
     ids = pixels * (1 + spp)
     batch = min(batch or pixels, -(-pixels // parts))
-    return pixels * 96 + parts * (pixels * 64 + ids * 13) + batch * spp * (2 * R.QUEUE_RAY.itemsize + 32 + 16)
+    return pixels * 96 + parts * (pixels * 64 + ids * 13) + batch * spp * (2 * R.QUEUE_RAY.itemsize + 32 + 16 + 4)
 
 
 def check_frame(width: int, height: int, spp: int, batch: int | None = None, parts: int = 1) -> None:
@@ -84,7 +84,7 @@ def most_rays(shader, pixels: int) -> int:
 
 
 def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool | tqdm = False,
-              ahead: bool = True, ahead_after: int = STOPS_BEFORE_PREPARING,
+              ahead: bool = True, ahead_after: int | None = None,
               pixels: np.ndarray | None = None) -> FrameResult:
     """Trace a whole frame: primary rays of each batch of pixels, then whatever the shader
     emits, until no queue holds a ray and the engine is idle. ``pixels``: the frame's pixels,
@@ -97,7 +97,8 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
     The results shade on a thread of their own while the engine runs on, handed over where the
     engine's stops say (rtecl.engine.host_shading), so no count depends on the host's speed.
     With ``ahead`` (where the shader ``can_prepare``), at a batch's ``ahead_after``-th stop for
-    shading the shader makes the batch's rays still to come, from its primary hits as the
+    shading (default: rtecl.engine.ahead.stops_before_preparing, by treelets or not) the
+    shader makes the batch's rays still to come, from its primary hits as the
     functional kernel finds them (rtecl.engine.ahead), and the engine stores each at its
     parent's result cycle itself: the same stores at the same cycles, without stopping for the
     host. Every id the shader submitted must come back exactly once. The counters are this
@@ -117,9 +118,10 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
     ahead = ShadingAhead(engine, shader, ahead_after) if ahead and getattr(shader, "can_prepare", False) else None
 
     def submit(records, cycles, by_engine=False):
-        """Count rays stored at ``cycles``; hand them to the engine unless it stored them."""
+        """Count rays stored at ``cycles``: QUEUE_RAY records to hand to the engine, or the ids
+        of rays it stored itself."""
         nonlocal submitted
-        ids = records["id"].astype(np.int64)
+        ids = (records if by_engine else records["id"]).astype(np.int64)
         if np.any(submitted_at[ids] >= 0):
             raise ConservationError(f"ray id {int(ids[submitted_at[ids] >= 0][0])} submitted twice")
         submitted_at[ids] = cycles
@@ -146,8 +148,8 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
         results_seen += len(results)
         if prepared:
             shader.shade(results, ahead=True)
-            rays, at, by_engine = ahead.spawned(results)
-            return [(rays[by_engine], at[by_engine], True), (rays[~by_engine], at[~by_engine], False)]
+            (ids, at_engine), (rays, at_host) = ahead.spawned(results)
+            return [(ids, at_engine, True), (rays, at_host, False)]
         spawned, stored_at = shader.shade(results)
         return [(spawned, stored_at, False)]
 

@@ -24,8 +24,9 @@ import numpy as np
 
 from rtecl.engine import records as R
 
-#: What shading one launch's results gives: (queue records, the cycle each was stored, whether
-#: the engine stored them itself) groups, to hand over in order.
+#: What shading one launch's results gives: (queue records, or the ids of rays the engine
+#: stored itself; the cycle each was stored; whether the engine stored them) groups, to hand
+#: over in order.
 Spawned = list[tuple[np.ndarray, np.ndarray, bool]]
 
 
