@@ -335,7 +335,8 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @click.option("--mem-latency", type=int, default=None, help="Main memory latency in cycles.")
 @click.option("--l2-latency", type=int, default=None, help="L2 latency in cycles.")
 @click.option("--clock-ghz", type=FiniteFloat(min=0, min_open=True), default=None, help="Clock that converts cycles into seconds.")
-@click.option("--launch-cycles", type=int, default=None, help="Cycles per kernel launch between shading.")
+@click.option("--launch-cycles", type=int, default=None,
+              help="Cycles per kernel launch; 0 (the default): 2,000,000 on a CPU, 200,000 on a GPU.")
 @click.option("--stack-spill/--no-stack-spill", default=None, help="Spill stack overflow to memory.")
 @click.option("--treelets/--no-treelets", default=None, help="Treelets with one queue each and the lazy scheduler.")
 @click.option("--treelet-kb", type=int, default=None, help="Treelet budget in kB (default: the L1 node cache size).")
