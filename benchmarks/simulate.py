@@ -103,13 +103,8 @@ def capacity_sweep(sc, img, rt, cam, ao):
                   f"{r['rays_in_flight_mean']:>15,.0f} {r['throughput_mrays']:>8.1f}", flush=True)
 
 
-def rt_launch(rt) -> int:
-    """The default launch length on ``rt``'s device (Engine.launch_cycles)."""
-    return M.CPU_LAUNCH if rt.is_cpu else M.GPU_LAUNCH
-
-
 def launch_check(sc, img, rt, cam, ao, by):
-    print(f"\nlaunches of 20,000 cycles instead of the default ({rt_launch(rt):,} on this device), treelets on:")
+    print(f"\nlaunches of 20,000 cycles instead of the default ({M.default_launch_cycles(rt):,} on this device), treelets on:")
     for shader, l2 in CONFIGS[::3]:
         base = by[(shader, l2, True)]
         rec = simulate(sc, img, rt, cam, ao, EngineConfig(l2=l2, treelets=True, launch_cycles=20_000),

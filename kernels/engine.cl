@@ -125,11 +125,66 @@ ALWAYS_INLINE NextEvents next_events(const Waiting *w, const UnitState *regs, ul
 #define PHASE_TRAV_DUE 2u
 #define PHASE_GEOM_DUE 4u
 
-/* One unit's work in cycle `now`: the IO unit writes finished threads' results and stores
- * leaving rays, loads one idle thread (every IO_CYCLES cycles) from the queue the scheduler
- * picks, then the traversal and geometry units issue. 0, or why the launch must stop. A launch
- * that stops for a store after the load (host_store_due) resumes past it (state->resume_phase):
- * the passes issue as they were due at the cycle's start, whatever the thread loaded. */
+/* The IO unit's part of a unit's cycle `now`: it writes finished threads' results and stores
+ * leaving rays, then loads one idle thread (every IO_CYCLES cycles) from the queue the scheduler
+ * picks. 0, or why the launch must stop; a stop for a store after the load keeps in
+ * state->resume_phase that the IO unit is done and which passes were `due`. */
+ALWAYS_INLINE uint io_cycle(const Machine *machine, const Unit *unit, EngineState *state, Waiting *w,
+                            ulong now, uint due)
+{
+    __global EngineThread *threads = unit->threads;
+    UnitState *regs = unit->regs;
+    uint stop = 0u;
+    while (tree_next(w->tree[WAIT_DONE]) <= now) {
+        const int i = tree_thread(tree_top(w->tree[WAIT_DONE]));
+        __global EngineThread *thread = threads + i;
+        if ((stop = retire_thread(machine, unit, state, thread, i, now))) return stop;
+        thread->state = THREAD_IDLE;
+        thread->since = now;
+        wait_for(w, thread, i, WAIT_DONE);
+    }
+    /* Rays the shader stores for this cycle's results count as there: with none stored yet,
+     * the load below stops for them before anything else issues in this cycle. */
+    const Unseen unseen_now = w->n_idle && regs->io_free <= now ? input_queue_unseen(state) : (Unseen){0u, 0u};
+    const int waiting = unseen_now.coming || unseen_now.maybe;
+    if (w->n_idle && regs->io_free <= now && (waiting || !no_rays(machine, state))) {
+        const int i = tree_thread(tree_top(w->tree[WAIT_IDLE]));
+        __global EngineThread *thread = threads + i;
+#if TREELETS
+        const uint t = schedule(machine, state, unit);
+        const int from_input = t == 0u && machine->queues[0].size == 0u;
+#else
+        const uint t = 0u;
+        const int from_input = 1;
+#endif
+        /* A thread takes up to 4 rays: fewer than 4 in the input queue, and it would take rays
+         * the shader has stored for results it has not seen (those of this cycle count).
+         * SHADE_EAGERLY (a test of exactness) stops whenever such rays exist. */
+        if (t == SCHEDULE_SHADE || (waiting && (SHADE_EAGERLY || (from_input && input_queue_size(state) < 4u)))) {
+            state->shade_cause = t == SCHEDULE_SHADE ? SHADE_DECISION : SHADE_LOAD;
+            return ENGINE_STOP_SHADE;
+        }
+        COUNT(unit, TC_IDLE) += now - thread->since;
+#if TREELETS
+        if (!from_input) load_from_treelet(machine, unit, state, thread, i, t, now);
+        else
+#endif
+        load_from_input(machine, unit, state, thread, now);
+        wait_for(w, thread, i, WAIT_IDLE);
+        regs->io_free = now + IO_CYCLES;
+        if (host_store_due(state)) {
+            state->resume_phase = due | PHASE_AFTER_IO;
+            state->shade_cause = SHADE_STORE;
+            return ENGINE_STOP_SHADE;
+        }
+    }
+    return 0u;
+}
+
+/* One unit's work in cycle `now`: its IO unit's part (io_cycle), then the traversal and
+ * geometry units issue. 0, or why the launch must stop. A launch that stopped for a store after
+ * the load (host_store_due) resumes past it (state->resume_phase): the passes issue as they
+ * were due at the cycle's start, whatever the thread loaded. */
 ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineState *state, Waiting *w,
                               const NextEvents *e, ulong now)
 {
@@ -139,51 +194,7 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineSt
     const uint resumed = state->resume_phase;
     const uint due = resumed ? resumed : (e->trav <= now ? PHASE_TRAV_DUE : 0u) | (e->geom <= now ? PHASE_GEOM_DUE : 0u);
     state->resume_phase = 0u;
-    if (!resumed) {
-        while (tree_next(w->tree[WAIT_DONE]) <= now) {
-            const int i = tree_thread(tree_top(w->tree[WAIT_DONE]));
-            __global EngineThread *thread = threads + i;
-            if ((stop = retire_thread(machine, unit, state, thread, i, now))) return stop;
-            thread->state = THREAD_IDLE;
-            thread->since = now;
-            wait_for(w, thread, i, WAIT_DONE);
-        }
-        /* Rays the shader stores for this cycle's results count as there: with none stored yet,
-         * the load below stops for them before anything else issues in this cycle. */
-        const Unseen unseen_now = w->n_idle && regs->io_free <= now ? input_queue_unseen(state) : (Unseen){0u, 0u};
-        const int waiting = unseen_now.coming || unseen_now.maybe;
-        if (w->n_idle && regs->io_free <= now && (waiting || !no_rays(machine, state))) {
-            const int i = tree_thread(tree_top(w->tree[WAIT_IDLE]));
-            __global EngineThread *thread = threads + i;
-#if TREELETS
-            const uint t = schedule(machine, state, unit);
-            const int from_input = t == 0u && machine->queues[0].size == 0u;
-#else
-            const uint t = 0u;
-            const int from_input = 1;
-#endif
-            /* A thread takes up to 4 rays: fewer than 4 in the input queue, and it would take rays
-             * the shader has stored for results it has not seen (those of this cycle count).
-             * SHADE_EAGERLY (a test of exactness) stops whenever such rays exist. */
-            if (t == SCHEDULE_SHADE || (waiting && (SHADE_EAGERLY || (from_input && input_queue_size(state) < 4u)))) {
-                state->shade_cause = t == SCHEDULE_SHADE ? SHADE_DECISION : SHADE_LOAD;
-                return ENGINE_STOP_SHADE;
-            }
-            COUNT(unit, TC_IDLE) += now - thread->since;
-#if TREELETS
-            if (!from_input) load_from_treelet(machine, unit, state, thread, i, t, now);
-            else
-#endif
-            load_from_input(machine, unit, state, thread, now);
-            wait_for(w, thread, i, WAIT_IDLE);
-            regs->io_free = now + IO_CYCLES;
-            if (host_store_due(state)) {
-                state->resume_phase = due | PHASE_AFTER_IO;
-                state->shade_cause = SHADE_STORE;
-                return ENGINE_STOP_SHADE;
-            }
-        }
-    }
+    if (!resumed && (stop = io_cycle(machine, unit, state, w, now, due))) return stop;
     if (due & PHASE_TRAV_DUE) {
         const int i = tree_thread(tree_top(w->tree[WAIT_TRAV]));
         __global EngineThread *thread = threads + i;

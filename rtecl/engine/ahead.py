@@ -76,7 +76,7 @@ class ShadingAhead:
         hits = self.tracer.trace(self.shader.primary[self.pixels])
         parents, first, self.records = self.shader.prepare(self.pixels, hits.t, hits.prim)
         self.ids = np.ascontiguousarray(self.records["id"])
-        keep = submitted_at[self.records["id"][first].astype(np.int64)] < 0
+        keep = submitted_at[self.ids[first].astype(np.int64)] < 0
         self.engine.prepare(self.shader.id_count, parents[keep], first[keep], self.records)
         self.live = True
 

@@ -53,6 +53,11 @@ RESULT_BUFFER = 1 << 16
 CPU_LAUNCH = 2_000_000
 GPU_LAUNCH = 200_000
 
+
+def default_launch_cycles(rt: Runtime) -> int:
+    """Cycles a launch simulates on ``rt``'s device where the configuration leaves it (0)."""
+    return CPU_LAUNCH if rt.is_cpu else GPU_LAUNCH
+
 #: Bins of each unit's memory latency histogram (kernels/engine_memory.h latency_bin): 1-cycle
 #: bins below 8192 cycles, then 64 per octave up to 2**64.
 LATENCY_BINS = 8192 + 51 * 64
@@ -478,9 +483,8 @@ class Engine:
 
     @property
     def launch_cycles(self) -> int:
-        """Cycles a launch simulates at most: the configured ones, or by device (0): CPU_LAUNCH
-        on a CPU, GPU_LAUNCH on a GPU."""
-        return self.config.launch_cycles or (CPU_LAUNCH if self.rt.is_cpu else GPU_LAUNCH)
+        """Cycles a launch simulates at most: the configured ones, or by device (0)."""
+        return self.config.launch_cycles or default_launch_cycles(self.rt)
 
     @property
     def shade_cause(self) -> R.ShadeCause | None:
@@ -588,7 +592,7 @@ class Engine:
             cl.enqueue_copy(q, results, self.d_results)
         stop = int(s["stop"])
         if stop == R.EngineStop.SHADE:
-            self.shade_stops[R.ShadeCause(int(s["shade_cause"])).name.lower()] += 1
+            self.shade_stops[self.shade_cause.name.lower()] += 1
         depth = int(self.image.header["max_depth"])
         if stop == R.EngineStop.RAY_STACK:
             raise EngineStackOverflow(

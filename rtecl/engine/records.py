@@ -160,8 +160,8 @@ class SpawnWord:
     def owed(cls, results) -> tuple[int, int]:
         """What RESULT records make the shader store, as the engine counted it when it wrote
         them (kernels/engine_io.h write_result): (exact rays, at most this many more)."""
+        n = cls.spawned(results)
         word = np.ascontiguousarray(results["spawn"])
-        n = np.where(results["hit"]["prim"] >= 0, word & cls.MAX, (word >> cls.BITS) & cls.MAX)
         owed = (word & cls.STORED) == 0
         bound = (word & cls.BOUND) != 0
         return (int(n.sum(where=owed & ~bound, dtype=np.int64)),
