@@ -37,10 +37,12 @@ typedef __global ulong *ThreadTree;
 ALWAYS_INLINE void tree_set(ThreadTree node, int i, ulong key)
 {
     /* The new minimum of each node on the path is the running minimum of the key and the
-     * siblings met on the way up: every load is a sibling's, none waits for a store. */
+     * siblings met on the way up: every load is a sibling's, none waits for a store. The walk
+     * is unrolled by hand: PoCL unrolls no loop of its own accord. */
     uint k = TREE_LEAVES + (uint)i;
     ulong m = key;
     node[k] = key;
+#pragma unroll
     for (uint l = 0; l < TREE_LEVELS; ++l, k >>= 1) {
         m = MIN(m, node[k ^ 1u]);
         node[k >> 1] = m;
@@ -96,7 +98,7 @@ ALWAYS_INLINE void build_trees(Waiting *w, __global const EngineThread *threads)
 }
 
 /* No ray waits in any queue the IO unit can load from. */
-ALWAYS_INLINE int no_rays(const Machine *machine, const EngineState *state)
+ALWAYS_INLINE int no_rays(const Machine *machine, const LOCAL_STATE *state)
 {
 #if TREELETS
     return tournament_size(machine->tournament[1]) == 0u;
@@ -129,7 +131,7 @@ ALWAYS_INLINE NextEvents next_events(const Waiting *w, const UnitState *regs, ul
  * leaving rays, then loads one idle thread (every IO_CYCLES cycles) from the queue the scheduler
  * picks. 0, or why the launch must stop; a stop for a store after the load keeps in
  * state->resume_phase that the IO unit is done and which passes were `due`. */
-ALWAYS_INLINE uint io_cycle(const Machine *machine, const Unit *unit, EngineState *state, Waiting *w,
+ALWAYS_INLINE uint io_cycle(const Machine *machine, const Unit *unit, LOCAL_STATE *state, Waiting *w,
                             ulong now, uint due)
 {
     __global EngineThread *threads = unit->threads;
@@ -185,7 +187,7 @@ ALWAYS_INLINE uint io_cycle(const Machine *machine, const Unit *unit, EngineStat
  * geometry units issue. 0, or why the launch must stop. A launch that stopped for a store after
  * the load (host_store_due) resumes past it (state->resume_phase): the passes issue as they
  * were due at the cycle's start, whatever the thread loaded. */
-ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, EngineState *state, Waiting *w,
+ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, LOCAL_STATE *state, Waiting *w,
                               const NextEvents *e, ulong now)
 {
     __global EngineThread *threads = unit->threads;
@@ -246,16 +248,21 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     const Machine *machine = &mach;
     Unit units[UNITS];
     Waiting waiting[UNITS];
-    /* The units' counters, row u + 1 of `counters`, kept in private memory while the launch
-     * runs: stores to them cannot alias the machine's buffers. */
-    ulong unit_counters[UNITS * N_COUNTERS];
+    /* The units' counters, row u + 1 of `counters`, and the engine's state are kept in local
+     * memory while the launch runs: stores to them cannot alias the machine's buffers, and,
+     * unlike a private copy, the compiler keeps them in memory rather than carrying every
+     * field through the event loop in registers (a private copy of each cost PoCL 9-10% of
+     * the kernel's instructions in moves). Local memory bounds the units (check_units_fit). */
+    __local ulong unit_counters[UNITS * N_COUNTERS];
     for (uint i = 0; i < UNITS * N_COUNTERS; ++i) unit_counters[i] = counters[N_COUNTERS + i];
-    /* So are their registers, read and written at every event (schedulers share `active`, in
-     * unit_regs). */
+    __local EngineState state_l;
+    LOCAL_STATE *state = &state_l;
+    *state = *state_buffer;
+    /* The units' registers, read and written at every event, are private (schedulers share
+     * `active`, in unit_regs): in local memory they measured 1% more instructions. */
     UnitState regs[UNITS];
     for (uint u = 0; u < UNITS; ++u) regs[u] = unit_regs[u];
-    EngineState state = *state_buffer;
-    ulong now = state.now;
+    ulong now = state->now;
     uint stop = 0u;
     for (uint u = 0; u < UNITS; ++u) {
         const ulong t0 = (ulong)u * THREADS;
@@ -266,17 +273,17 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
         for (uint k = 0; k < WAIT_KINDS; ++k) w->tree[k] = thread_trees + ((ulong)u * WAIT_KINDS + k) * TREE_NODES;
         build_trees(w, units[u].threads);
     }
-    input_queue_admit(machine, &state);  /* rays the host handed over since */
+    input_queue_admit(machine, state);  /* rays the host handed over since */
 #if TREELETS
-    treelet_queue_changed(machine, &state, 0u);
+    treelet_queue_changed(machine, state, 0u);
 #endif
     NextEvents events[UNITS];
     /* A launch that stopped in unit u resumes there: the units before it have run that cycle,
      * as they would have had the launch gone on. */
     const ulong resumed_at = now;
-    uint resume = state.resume_unit;
+    uint resume = state->resume_unit;
     for (;;) {
-        const int queue_empty = no_rays(machine, &state);
+        const int queue_empty = no_rays(machine, state);
         ulong next = NEVER;
         int any_idle = 0;
         for (uint u = 0; u < UNITS; ++u) {
@@ -284,18 +291,18 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
             next = MIN(next, MIN(MIN(events[u].trav, events[u].geom), MIN(events[u].done, events[u].io)));
             any_idle |= waiting[u].n_idle != 0;
         }
-        if (host_store_due(&state)) {  /* the host had not stored for the last results yet */
+        if (host_store_due(state)) {  /* the host had not stored for the last results yet */
             stop = ENGINE_STOP_SHADE;
-            state.shade_cause = SHADE_STORE;
+            state->shade_cause = SHADE_STORE;
             break;
         }
         /* Threads idle for want of rays that the host is still to store: let it shade now, so
          * that they reach the engine at the cycle they are stored, not a launch later. */
         if (any_idle && queue_empty) {
-            const Unseen unseen = input_queue_unseen(&state);
+            const Unseen unseen = input_queue_unseen(state);
             if (unseen.coming || unseen.maybe) {
                 stop = ENGINE_STOP_SHADE;
-                state.shade_cause = SHADE_IDLE;
+                state->shade_cause = SHADE_IDLE;
                 break;
             }
         }
@@ -314,18 +321,18 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
             regs->geom_free = MAX(regs->geom_free, until);
         }
         now = until;
-        if (now != resumed_at) resume = state.resume_phase = 0u;
+        if (now != resumed_at) resume = state->resume_phase = 0u;
         if (next >= max_cycle) { stop = ENGINE_STOP_LAUNCH; break; }
         uint u = resume;
         resume = 0u;
         for (; u < UNITS && !stop; ++u)
-            stop = unit_cycle(machine, units + u, &state, waiting + u, events + u, now);
+            stop = unit_cycle(machine, units + u, state, waiting + u, events + u, now);
         if (stop) { resume = u - 1u; break; }
     }
-    state.resume_unit = resume;
-    state.now = now;
-    state.stop = stop;
-    *state_buffer = state;
+    state->resume_unit = resume;
+    state->now = now;
+    state->stop = stop;
+    *state_buffer = *state;
     for (uint i = 0; i < UNITS * N_COUNTERS; ++i) counters[N_COUNTERS + i] = unit_counters[i];
     for (uint u = 0; u < UNITS; ++u) {
         unit_regs[u].trav_free = regs[u].trav_free;

@@ -11,6 +11,10 @@
 #include "accel.h"
 #include "vertices.h"
 
+/* The engine's state (queues, results, stops) lives in local memory while a launch runs
+ * (engine_run says why). */
+#define LOCAL_STATE __local EngineState
+
 #define NEVER ((ulong)-1)
 #define NO_SLOT 0xFFFFFFFFu
 
@@ -49,7 +53,7 @@ typedef struct {
     uint index;
     UnitState *regs;  /* a copy in private memory for the launch (engine_run); the treelet its
                        * IO unit loads from (`active`) is read and written in unit_regs */
-    ulong *counters;  /* a copy in private memory for the launch (engine_run) */
+    __local ulong *counters;  /* a copy in local memory for the launch (engine_run) */
     __global ulong *latency_histogram;
     __global CacheWay *l1_node, *l1_vertex;
     __global EngineThread *threads;

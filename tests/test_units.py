@@ -76,7 +76,8 @@ __kernel void fills(__global MemoryChannel *channels, __global ulong *cnt, __glo
 {
     Machine machine;
     machine.channels = channels;
-    ulong own[N_COUNTERS] = {0};  /* the engine keeps a unit's counters in private memory */
+    __local ulong own[N_COUNTERS];  /* the engine keeps a unit's counters in local memory */
+    for (uint i = 0; i < N_COUNTERS; ++i) own[i] = 0;
     Unit unit;
     unit.counters = own;
     unit.latency_histogram = hist;
@@ -180,6 +181,20 @@ def test_too_many_units_for_the_device(rt):
 
     with pytest.raises(InputError, match=r"--units 1000000: the units need .* MiB, more than .* MiB of .*; at most \d+ units fit"):
         Engine(build(BUILTIN_SCENES["tiny"](), "bkd"), rt, EngineConfig(units=1_000_000))
+
+
+def test_too_many_units_for_local_memory(rt):
+    # Each unit's counters live in local memory while a launch runs (2 MiB on PoCL, tens of
+    # kB on a GPU): more units than fit is refused by name, before anything is allocated.
+    from rtecl.engine import counters
+    from rtecl.engine.machine import check_units_fit
+    from rtecl.errors import InputError
+
+    units = rt.device.local_mem_size // (8 * len(counters.NAMES)) + 1
+    with pytest.raises(InputError, match=rf"--units {units}: the units' counters need \d+ B of local memory, "
+                                         rf"more than the \d+ B .* has for them; at most \d+ units fit"):
+        check_units_fit(EngineConfig(units=units, threads=1, stack_entries=4), rt)
+    check_units_fit(EngineConfig(units=units - 8, threads=1, stack_entries=4), rt)
 
 
 def test_channels_move_every_byte_the_counters_count(rt):

@@ -88,6 +88,12 @@ def check_units_fit(cfg: EngineConfig, rt: Runtime, stack_cap: int | None = None
         raise InputError(f"--units {cfg.units}: the units need {need / 2**20:.0f} MiB, more than "
                          f"{have / 2**20:.0f} MiB of {rt.name}'s memory; at most {have // per_unit} "
                          f"units fit")
+    local_per_unit = len(counters.NAMES) * 8  # each unit's counters, in local memory while a launch runs
+    local_have = rt.device.local_mem_size - R.ENGINE_STATE.itemsize
+    if local_per_unit * cfg.units > local_have:
+        raise InputError(f"--units {cfg.units}: the units' counters need {local_per_unit * cfg.units} B of "
+                         f"local memory, more than the {local_have} B {rt.name} has for them; at most "
+                         f"{local_have // local_per_unit} units fit")
 
 
 class MemoryMap:
