@@ -98,7 +98,7 @@ ALWAYS_INLINE void build_trees(Waiting *w, __global const EngineThread *threads)
 }
 
 /* No ray waits in any queue the IO unit can load from. */
-ALWAYS_INLINE int no_rays(const Machine *machine, const LOCAL_STATE *state)
+ALWAYS_INLINE int no_rays(const Machine *machine, const __local EngineState *state)
 {
 #if TREELETS
     return tournament_size(machine->tournament[1]) == 0u;
@@ -131,7 +131,7 @@ ALWAYS_INLINE NextEvents next_events(const Waiting *w, const UnitState *regs, ul
  * leaving rays, then loads one idle thread (every IO_CYCLES cycles) from the queue the scheduler
  * picks. 0, or why the launch must stop; a stop for a store after the load keeps in
  * state->resume_phase that the IO unit is done and which passes were `due`. */
-ALWAYS_INLINE uint io_cycle(const Machine *machine, const Unit *unit, LOCAL_STATE *state, Waiting *w,
+ALWAYS_INLINE uint io_cycle(const Machine *machine, const Unit *unit, __local EngineState *state, Waiting *w,
                             ulong now, uint due)
 {
     __global EngineThread *threads = unit->threads;
@@ -187,7 +187,7 @@ ALWAYS_INLINE uint io_cycle(const Machine *machine, const Unit *unit, LOCAL_STAT
  * geometry units issue. 0, or why the launch must stop. A launch that stopped for a store after
  * the load (host_store_due) resumes past it (state->resume_phase): the passes issue as they
  * were due at the cycle's start, whatever the thread loaded. */
-ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, LOCAL_STATE *state, Waiting *w,
+ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, __local EngineState *state, Waiting *w,
                               const NextEvents *e, ulong now)
 {
     __global EngineThread *threads = unit->threads;
@@ -256,7 +256,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     __local ulong unit_counters[UNITS * N_COUNTERS];
     for (uint i = 0; i < UNITS * N_COUNTERS; ++i) unit_counters[i] = counters[N_COUNTERS + i];
     __local EngineState state_l;
-    LOCAL_STATE *state = &state_l;
+    __local EngineState *state = &state_l;
     *state = *state_buffer;
     /* The units' registers, read and written at every event, are private (schedulers share
      * `active`, in unit_regs): in local memory they measured 1% more instructions. */

@@ -49,7 +49,7 @@ ALWAYS_INLINE uint geom_done(const Unit *unit, __global EngineThread *thread, ul
  * treelets the bottom tree is always entered through its treelet's queue: the rays stop there
  * (or, defer crossing, keep its root on their own stacks), in the instance's space; the IO unit
  * transforms them again when it loads them. *status: a PASS_* code. */
-ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, __local EngineState *state,
                                  __global EngineThread *thread, int tid, ulong now, uint *status)
 {
     const uint index = REF_INDEX(thread->ref);
@@ -95,7 +95,7 @@ ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, LOCAL
 /* One geometry pass of thread `tid`: one triangle of its leaf for all 4 rays, or an instance.
  * Returns the cycles the unit is occupied: GEOM_CYCLES (or 2 per active ray with
  * GEOM_SKIP_MASKED), 1 after a miss (the issue cycle); *status: a PASS_* code. */
-ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, __local EngineState *state,
                              __global EngineThread *thread, int tid, ulong now, uint *status)
 {
     *status = PASS_OK;

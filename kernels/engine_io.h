@@ -39,7 +39,7 @@ ALWAYS_INLINE void thread_begin(__global EngineThread *thread, uint n, uint tree
 
 /* Up to 4 rays from the head of the input queue into idle thread `thread`; they start at the
  * root. */
-ALWAYS_INLINE void load_from_input(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE void load_from_input(const Machine *machine, const Unit *unit, __local EngineState *state,
                                    __global EngineThread *thread, ulong now)
 {
     const uint n = MIN(4u, input_queue_size(state));
@@ -76,7 +76,7 @@ ALWAYS_INLINE void load_from_input(const Machine *machine, const Unit *unit, LOC
  * input queue now, in the order of the results. Only while every earlier store has been made
  * (none waits on the host, no result still owes rays) and the ring has room for them; else the
  * host makes this store too, as for any result (0 returned). */
-ALWAYS_INLINE uint store_prepared(const Machine *machine, LOCAL_STATE *state, uint id, uint n, ulong now)
+ALWAYS_INLINE uint store_prepared(const Machine *machine, __local EngineState *state, uint id, uint n, ulong now)
 {
     if (n == 0u || id >= state->prepared_ids) return 0u;
     const uint first = machine->spawn_first[id];
@@ -96,7 +96,7 @@ ALWAYS_INLINE uint store_prepared(const Machine *machine, LOCAL_STATE *state, ui
 }
 
 /* The IO unit writes lane k's result; the shader reads it (both cross memory). */
-ALWAYS_INLINE void write_result(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE void write_result(const Machine *machine, const Unit *unit, __local EngineState *state,
                                 __global EngineThread *thread, uint k, ulong now)
 {
     const uint at = RESULTS_BASE + (uint)(state->res_written++ % RESULT_SLOTS) * RESULT_BYTES;
@@ -138,7 +138,7 @@ ALWAYS_INLINE TreeletEntry run_entry(__global const TreeletEntry *run, uint d)
  * entry per distinct node at that distance, holding the interval of every ray whose run has
  * that node there; the thread then starts by popping. A ray's own order is kept; rays resuming
  * at the same node share its entry. */
-ALWAYS_INLINE void load_from_treelet(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE void load_from_treelet(const Machine *machine, const Unit *unit, __local EngineState *state,
                                      __global EngineThread *thread, int tid, uint t, ulong now)
 {
     const uint n = MIN(4u, machine->queues[t].size);
@@ -235,7 +235,7 @@ ALWAYS_INLINE void lane_leave(const Unit *unit, __global EngineThread *thread, i
 
 /* Record `slot` gets lane k's ray and hit and a stack of `depth` entries, of which those from
  * `written` up are new, and joins the queue of the treelet of its top entry. */
-ALWAYS_INLINE void store_record(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE void store_record(const Machine *machine, const Unit *unit, __local EngineState *state,
                                 __global const EngineThread *thread, uint k, uint slot, uint written,
                                 uint depth, ulong now)
 {
@@ -260,7 +260,7 @@ ALWAYS_INLINE void store_record(const Machine *machine, const Unit *unit, LOCAL_
  * ray stops and is stored with its stack: the entries still in its record, its entries on the
  * thread's `sp` stack entries, then `next`. 1 if its record has no room. The caller has made
  * sure that the pool has a free record. */
-ALWAYS_INLINE int store_stopped_lane(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE int store_stopped_lane(const Machine *machine, const Unit *unit, __local EngineState *state,
                                      __global EngineThread *thread, int tid, uint k, uint sp, uint next,
                                      float near, float far, uint space, ulong now)
 {
@@ -287,7 +287,7 @@ ALWAYS_INLINE int store_stopped_lane(const Machine *machine, const Unit *unit, L
 
 /* The lanes active in near..far at `next`, a node of another treelet (in space `next_space`),
  * stop there (their interval empties). 1 if a record has no room. */
-ALWAYS_INLINE int stop_lanes(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE int stop_lanes(const Machine *machine, const Unit *unit, __local EngineState *state,
                              __global EngineThread *thread, int tid, uint sp, uint next,
                              float near[4], float far[4], uint next_space, ulong now)
 {
@@ -304,7 +304,7 @@ ALWAYS_INLINE int stop_lanes(const Machine *machine, const Unit *unit, LOCAL_STA
 /* A finished thread's lane k that did not stop: its stack may go on below its run, in its
  * record. Reading down from the entry read at the load, it finds the next entry the ray still
  * needs; the ray is then stored for its treelet (header only), else it is finished. */
-ALWAYS_INLINE int lane_goes_on(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE int lane_goes_on(const Machine *machine, const Unit *unit, __local EngineState *state,
                                __global EngineThread *thread, uint k, ulong now)
 {
     const uint slot = thread->slot[k];
@@ -346,7 +346,7 @@ ALWAYS_INLINE int defer(const Unit *unit, __global EngineThread *thread, int tid
 
 /* A finished thread's lane k: if its own stack still holds a subtree it needs, the ray is
  * stored with that whole stack in the queue of the subtree's treelet. */
-ALWAYS_INLINE int lane_goes_on(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE int lane_goes_on(const Machine *machine, const Unit *unit, __local EngineState *state,
                                __global EngineThread *thread, int tid, uint k, ulong now)
 {
     __global const TreeletEntry *own = unit->lane_stacks + (tid * 4 + k) * RAY_STACK;
@@ -366,7 +366,7 @@ ALWAYS_INLINE int lane_goes_on(const Machine *machine, const Unit *unit, LOCAL_S
  * the treelet it needs next. 0, or why the launch must stop: nothing is changed then, but for a
  * STORE stop (host_store_due) after a lane's result, where the lanes done are RETIRED and the
  * next launch goes on with the others. */
-ALWAYS_INLINE uint retire_thread(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE uint retire_thread(const Machine *machine, const Unit *unit, __local EngineState *state,
                                  __global EngineThread *thread, int tid, ulong now)
 {
     if (state->res_count + thread->nrays > state->res_cap) return ENGINE_STOP_RESULTS;

@@ -11,10 +11,6 @@
 #include "accel.h"
 #include "vertices.h"
 
-/* The engine's state (queues, results, stops) lives in local memory while a launch runs
- * (engine_run says why). */
-#define LOCAL_STATE __local EngineState
-
 #define NEVER ((ulong)-1)
 #define NO_SLOT 0xFFFFFFFFu
 

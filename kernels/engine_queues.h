@@ -13,26 +13,26 @@
 #define RTECL_ENGINE_QUEUES_H
 #include "engine_memory.h"
 
-ALWAYS_INLINE uint input_queue_size(const LOCAL_STATE *state)
+ALWAYS_INLINE uint input_queue_size(const __local EngineState *state)
 {
     return (uint)(state->ring_stored - state->ring_head);
 }
 
 /* Byte addresses of the queues' records, for the memory channels (rtecl/engine/machine.py
  * MemoryMap: the image, then the ring, the results, the pool's records and their stacks). */
-ALWAYS_INLINE uint ring_addr(const LOCAL_STATE *state, ulong k)
+ALWAYS_INLINE uint ring_addr(const __local EngineState *state, ulong k)
 {
     return RING_BASE + (uint)(k % state->ring_slots) * QUEUE_RAY_BYTES;
 }
 
 /* The shader's store of ray k crosses memory when it enters the queue. */
-ALWAYS_INLINE void shader_store(const Machine *machine, const LOCAL_STATE *state, ulong k, ulong at)
+ALWAYS_INLINE void shader_store(const Machine *machine, const __local EngineState *state, ulong k, ulong at)
 {
     memory_transfer(machine, ring_addr(state, k), QUEUE_RAY_BYTES + POINTER_BYTES, at);
 }
 
 /* Waiting stores enter the queue while it has room. */
-ALWAYS_INLINE void input_queue_admit(const Machine *machine, LOCAL_STATE *state)
+ALWAYS_INLINE void input_queue_admit(const Machine *machine, __local EngineState *state)
 {
     while (state->ring_stored < state->ring_tail && input_queue_size(state) < state->capacity) {
         const ulong k = state->ring_stored++;
@@ -45,7 +45,7 @@ ALWAYS_INLINE void input_queue_admit(const Machine *machine, LOCAL_STATE *state)
 
 /* The IO unit of `unit` takes the n rays at the head of the input queue at `now`: the cycle
  * they are read. */
-ALWAYS_INLINE ulong input_queue_take(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE ulong input_queue_take(const Machine *machine, const Unit *unit, __local EngineState *state,
                                      uint n, ulong now)
 {
     ulong ready = now;
@@ -66,7 +66,7 @@ ALWAYS_INLINE ulong input_queue_take(const Machine *machine, const Unit *unit, L
  * come first. `coming` are sure to; at most `maybe` more may (input_queue_unseen). */
 typedef struct { uint coming, maybe; } Unseen;
 
-ALWAYS_INLINE Unseen input_queue_unseen(const LOCAL_STATE *state)
+ALWAYS_INLINE Unseen input_queue_unseen(const __local EngineState *state)
 {
     Unseen u = {0u, 0u};
     const ulong held = state->ring_tail - state->ring_head;
@@ -84,7 +84,7 @@ ALWAYS_INLINE Unseen input_queue_unseen(const LOCAL_STATE *state)
  * the load that makes room for it, and at a launch's start. The next launch admits it first, at
  * this cycle, in the order a store the engine makes itself (store_prepared) is booked. With
  * unlimited bandwidth a store books nothing and no such stop is needed. */
-ALWAYS_INLINE int host_store_due(const LOCAL_STATE *state)
+ALWAYS_INLINE int host_store_due(const __local EngineState *state)
 {
 #if MEM_FP_PER_BYTE
     const Unseen u = input_queue_unseen(state);
@@ -122,18 +122,18 @@ ALWAYS_INLINE ulong tournament_max_but_root(const Machine *machine)
 }
 
 /* Rays waiting for treelet t: its queue, and for the root the input queue too. */
-ALWAYS_INLINE uint treelet_queue_size(const Machine *machine, const LOCAL_STATE *state, uint t)
+ALWAYS_INLINE uint treelet_queue_size(const Machine *machine, const __local EngineState *state, uint t)
 {
     return machine->queues[t].size + (t == 0u ? input_queue_size(state) : 0u);
 }
 
-ALWAYS_INLINE void treelet_queue_changed(const Machine *machine, const LOCAL_STATE *state, uint t)
+ALWAYS_INLINE void treelet_queue_changed(const Machine *machine, const __local EngineState *state, uint t)
 {
     tournament_set(machine, t, treelet_queue_size(machine, state, t));
 }
 
 /* The treelet holding node index `node`: a binary search of the treelets' first nodes. */
-ALWAYS_INLINE uint treelet_of(const Machine *machine, const LOCAL_STATE *state, uint node)
+ALWAYS_INLINE uint treelet_of(const Machine *machine, const __local EngineState *state, uint node)
 {
     uint lo = 0, hi = state->n_treelets;
     while (hi - lo > 1u) {
@@ -168,7 +168,7 @@ ALWAYS_INLINE __global TreeletEntry *record_stack(const Machine *machine, uint s
 /* The pool hands out the records released since it last grew, the last released first, then
  * the records it has never used (pool_fresh up to pool_cap, in order), then those it had left
  * when it last grew (pool_rest, linked; rtecl/engine/machine.py Engine._grow_pool). */
-ALWAYS_INLINE uint pool_alloc(const Machine *machine, LOCAL_STATE *state)
+ALWAYS_INLINE uint pool_alloc(const Machine *machine, __local EngineState *state)
 {
     uint slot;
     if (state->pool_free != LIST_END) {
@@ -184,7 +184,7 @@ ALWAYS_INLINE uint pool_alloc(const Machine *machine, LOCAL_STATE *state)
     return slot;
 }
 
-ALWAYS_INLINE void pool_release(const Machine *machine, LOCAL_STATE *state, uint slot)
+ALWAYS_INLINE void pool_release(const Machine *machine, __local EngineState *state, uint slot)
 {
     machine->pool[slot].next = state->pool_free;
     state->pool_free = slot;
@@ -198,14 +198,14 @@ ALWAYS_INLINE void pool_release(const Machine *machine, LOCAL_STATE *state, uint
 #define CHUNK_OF(pos) ((pos) >> 4)
 #define CHUNK_INDEX(pos) ((pos) & 15u)
 
-ALWAYS_INLINE uint chunk_alloc(const Machine *machine, LOCAL_STATE *state)
+ALWAYS_INLINE uint chunk_alloc(const Machine *machine, __local EngineState *state)
 {
     const uint c = state->chunk_free;
     state->chunk_free = machine->chunks[c].next;
     return c;
 }
 
-ALWAYS_INLINE void chunk_release(const Machine *machine, LOCAL_STATE *state, uint c)
+ALWAYS_INLINE void chunk_release(const Machine *machine, __local EngineState *state, uint c)
 {
     machine->chunks[c].next = state->chunk_free;
     state->chunk_free = c;
@@ -220,7 +220,7 @@ ALWAYS_INLINE uint queue_behind(const Machine *machine, uint head, uint k)
 }
 
 /* Record `slot`, written by `unit`, joins the tail of treelet t's queue. */
-ALWAYS_INLINE void treelet_queue_push(const Machine *machine, const Unit *unit, LOCAL_STATE *state, uint t,
+ALWAYS_INLINE void treelet_queue_push(const Machine *machine, const Unit *unit, __local EngineState *state, uint t,
                                       uint slot, ulong now)
 {
     __global TreeletQueue *q = machine->queues + t;
@@ -247,7 +247,7 @@ ALWAYS_INLINE void treelet_queue_push(const Machine *machine, const Unit *unit, 
 #define AHEAD_ENTRIES 4u
 
 /* The record at the head of treelet t's queue leaves it, for `unit`. */
-ALWAYS_INLINE uint treelet_queue_pop(const Machine *machine, const Unit *unit, LOCAL_STATE *state, uint t,
+ALWAYS_INLINE uint treelet_queue_pop(const Machine *machine, const Unit *unit, __local EngineState *state, uint t,
                                      ulong now)
 {
     __global TreeletQueue *q = machine->queues + t;

@@ -36,7 +36,7 @@ ALWAYS_INLINE uint queue_size_with(const Machine *machine, uint t, uint root)
 
 /* The queue the rule picks for `unit`, on queue `active`, when the root treelet's queue holds
  * `root` rays; SCHEDULE_NONE if all are empty. */
-ALWAYS_INLINE uint pick(const Machine *machine, const LOCAL_STATE *state, const Unit *unit, uint root, uint active)
+ALWAYS_INLINE uint pick(const Machine *machine, const __local EngineState *state, const Unit *unit, uint root, uint active)
 {
 #if SCHEDULER == 1
     /* The queues other units are on leave the tournament for the question, then come back. */
@@ -62,7 +62,7 @@ ALWAYS_INLINE uint pick(const Machine *machine, const LOCAL_STATE *state, const 
     return lazy_choice(root, tournament_max_but_root(machine));
 }
 
-ALWAYS_INLINE uint schedule(const Machine *machine, LOCAL_STATE *state, const Unit *unit)
+ALWAYS_INLINE uint schedule(const Machine *machine, __local EngineState *state, const Unit *unit)
 {
     const Unseen u = input_queue_unseen(state);
 #if SCHEDULER == 0

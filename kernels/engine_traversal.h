@@ -38,7 +38,7 @@ ALWAYS_INLINE void save_interval(__global EngineThread *thread, uint ref, int sp
 /* One traversal pass of thread `tid` at `now`; *busy: the cycles it holds the issue slot.
  * Returns PASS_OK, or why the launch must stop (the thread is then as it was, except for an
  * overflow, which ends the simulation). */
-ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, LOCAL_STATE *state,
+ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local EngineState *state,
                              __global EngineThread *thread, int tid, ulong now, uint *busy)
 {
 #if TREELETS && !CROSSING_DEFER
