@@ -14,7 +14,8 @@ input queue's capacity for both shaders, and a check that launches of 20,000 cyc
 counter.
 
 ``--speed``: the simulator's own speed (issue 8's gates), medians of ``--repeat`` runs: simulated
-rays per host second for every shader x L2 x treelets configuration and for 8 units, per scene;
+rays per host second for every shader x L2 x treelets configuration and for 8 units, per scene,
+a column per CPU runtime that builds (the default device's first; ``--device`` times one);
 then, per scene, tail L2 in 2 and 4 bands on the host's cores (``--parts``, approximate): the
 host time saved and how far each figure moved; with ``--study-time``, the wall time of the
 whole default ``rtecl reproduce`` on this machine.
@@ -121,41 +122,52 @@ def launch_check(sc, img, rt, cam, ao, by):
 SPEED_GATE, TREELET_FRACTION, STUDY_GATE_S = 700_000, 0.7, 8 * 60
 
 
-def speed(names, rt, width, spp, repeat, study_time):
-    """Simulated rays per host second, medians of ``repeat`` runs, per scene and configuration."""
+def speed(names, rts, width, spp, repeat, study_time):
+    """Simulated rays per host second, medians of ``repeat`` runs, per scene and configuration,
+    a column per runtime (the runs of one configuration alternate between runtimes, so a slow
+    spell of the machine hits them alike); then the split runs and the gates on the first."""
     import statistics
     import subprocess
     import sys
     import tempfile
 
+    from rtecl.opencl.probe import runtime_label
+
     configs = [(sh, l2, tl, 1) for tl in (False, True) for sh in ("tail", "continuation") for l2 in (False, True)]
     configs += [("tail", True, False, 8), ("tail", True, True, 8)]
     ao = AOParams(spp=spp)
+    heads = [runtime_label(rt.device)[:22] for rt in rts]
     for name in names:
         sc = load_scene(name)
         cam = dataclasses.replace(camera_for(sc), width=width, height=width)
         img = build(sc, "bkd", progress=True)
-        print(f"\n{sc.name}: {sc.triangle_count:,} triangles, {width}x{width}x{spp}, B-KD tree, on {rt.name}; "
-              f"simulated rays per host second, median of {repeat}")
-        print(f"{'shader':13} {'L2':>3} {'treelets':>8} {'units':>5} {'rays/host s':>12} {'host s':>7} {'runs':>30}")
-        exact = {}  # the runs of each configuration
+        print(f"\n{sc.name}: {sc.triangle_count:,} triangles, {width}x{width}x{spp}, B-KD tree; simulated rays per "
+              f"host second (host s), median of {repeat}, on " + "; ".join(rt.label for rt in rts))
+        print(f"{'shader':13} {'L2':>3} {'treelets':>8} {'units':>5} " + " ".join(f"{h:>24}" for h in heads)
+              + ("  ratio" if len(rts) > 1 else ""))
+        exact = {}  # the first runtime's runs of each configuration
         for shader, l2, tl, units in configs:
             cfg = EngineConfig(l2=l2, treelets=tl, units=units)
-            simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfg,
-                     shader=shader)  # compile and warm up: not timed
-            runs = [simulate(sc, img, rt, cam, ao, cfg, shader=shader).record for _ in range(repeat)]
-            exact[(shader, l2, tl, units)] = runs
-            sp = statistics.median(r["sim_rays_per_host_s"] for r in runs)
-            each = " ".join(f"{r['sim_rays_per_host_s'] / 1e3:.0f}k" for r in runs)
-            print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if tl else 'off':>8} {units:>5} {sp:>12,.0f} "
-                  f"{statistics.median(r['host_s'] for r in runs):>7.2f} {each:>30}", flush=True)
+            for rt in rts:
+                simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfg,
+                         shader=shader)  # compile and warm up: not timed
+            runs = [[] for _ in rts]
+            for _ in range(repeat):
+                for i, rt in enumerate(rts):
+                    runs[i].append(simulate(sc, img, rt, cam, ao, cfg, shader=shader).record)
+            exact[(shader, l2, tl, units)] = runs[0]
+            sp = [statistics.median(r["sim_rays_per_host_s"] for r in rs) for rs in runs]
+            cells = [f"{v:,.0f} ({statistics.median(r['host_s'] for r in rs):.2f})" for v, rs in zip(sp, runs)]
+            print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if tl else 'off':>8} {units:>5} "
+                  + " ".join(f"{c:>24}" for c in cells) + (f"  {sp[1] / sp[0]:.2f}x" if len(rts) > 1 else ""),
+                  flush=True)
         speeds = {k: statistics.median(r["sim_rays_per_host_s"] for r in runs) for k, runs in exact.items()}
         base, with_tl = speeds[("tail", True, False, 1)], speeds[("tail", True, True, 1)]
-        print(f"{sc.name}: tail L2 on {base:,.0f} rays/host s (gate {SPEED_GATE:,}: "
+        print(f"{sc.name} on {rts[0].label}: tail L2 on {base:,.0f} rays/host s (gate {SPEED_GATE:,}: "
               f"{'meets' if base >= SPEED_GATE else 'falls short'}); with treelets {with_tl / base:.2f}x of it "
               f"(gate {TREELET_FRACTION}x: {'meets' if with_tl >= TREELET_FRACTION * base else 'falls short'}); "
               f"8 units {speeds[('tail', True, False, 8)] / base:.2f}x")
-        split_check(sc, img, rt, cam, ao, repeat, exact)
+        split_check(sc, img, rts[0], cam, ao, repeat, exact)
     if study_time:
         with tempfile.TemporaryDirectory() as out:
             t = time.perf_counter()
@@ -200,6 +212,21 @@ def split_check(sc, img, rt, cam, ao, repeat, exact):
                   + " ".join(f"{d:>16}" for d in diffs), flush=True)
 
 
+def speed_runtimes(spec):
+    """``--speed``'s runtimes: the one named, else the default device first and then every other
+    CPU runtime that builds (the others printed with their reason)."""
+    import pyopencl as cl
+
+    from rtecl.device import all_devices, usable
+
+    first = runtime(spec)
+    if spec is not None:
+        return [first]
+    devs = all_devices()
+    return [first] + [runtime(str(i)) for i in usable(report=print)
+                      if devs[i].int_ptr != first.device.int_ptr and devs[i].type & cl.device_type.CPU]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default=None, help="comma-separated (default: conference if present, and room)")
@@ -214,10 +241,10 @@ def main():
     args = ap.parse_args()
     names = args.scenes.split(",") if args.scenes else (
         (["conference"] if find_scene_file("conference") else []) + ["room"])
-    rt = runtime(args.device)
     if args.speed:
-        speed(names, rt, args.width, args.spp, args.repeat, args.study_time)
+        speed(names, speed_runtimes(args.device), args.width, args.spp, args.repeat, args.study_time)
         return
+    rt = runtime(args.device)
     ao = AOParams(spp=args.spp)
     everything = []
     for name in names:
@@ -225,7 +252,7 @@ def main():
         cam = dataclasses.replace(camera_for(sc), width=args.width, height=args.height or args.width)
         img = build(sc, "bkd", progress=True)
         print(f"{sc.name}: {sc.triangle_count:,} triangles, {cam.width}x{cam.height}x{args.spp}, "
-              f"B-KD tree, on {rt.name}", flush=True)
+              f"B-KD tree, on {rt.label}", flush=True)
         partitions(img, EngineConfig().treelet_bytes)
         by = {}
         for treelets in (False, True):

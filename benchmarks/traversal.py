@@ -1,16 +1,19 @@
-"""Traversal speed: rtecl's functional kernels against Embree (embreex) on the very same rays.
+"""Traversal speed: rtecl's functional kernels against Embree (embreex) on the very same rays,
+on every OpenCL device that builds (PoCL and Intel's CPU runtime side by side), in one run.
 
-    python benchmarks/traversal.py [SCENE] [--spp 4] [--repeat 5] [--device D] [--accel A ...]
+    python benchmarks/traversal.py [SCENE] [--spp 4] [--repeat 5] [--device D ...] [--accel A ...]
                                    [--vertex-layout copies|indexed]
 
 SCENE defaults to `conference` from RTECL_SCENES, else the built-in default. Prints per
 structure the cold build seconds (a fresh build, not the cache) and the image size, then Mrays/s
-of primary rays (closest hit) and AO rays (any hit) per structure and for Embree, and the ratio
-rtecl / Embree. Every repeat runs Embree and then every structure on the same rays, so that a
-slow spell of the machine hits them alike; the figures are medians over --repeat. Embree runs on
-one thread (embreex); rtecl on every compute unit of the device. ``busy`` is the process CPU
-time over the wall time of a trace call (the compute units rtecl got: on a shared virtual
-machine another process or steal may take a core, which halves rtecl's figure but not Embree's).
+of primary rays (closest hit) and AO rays (any hit) per structure on each device (default: every
+device that builds; a device that cannot is named with its reason) and for Embree, and the
+ratio rtecl / Embree. Every repeat runs Embree and then every structure on every device on the
+same rays, so that a slow spell of the machine hits them alike; the figures are medians over
+--repeat. Embree runs on one thread (embreex); rtecl on every compute unit of the device.
+``busy`` is the process CPU time over the wall time of a trace call (the compute units rtecl
+got: on a shared virtual machine another process or steal may take a core, which halves rtecl's
+figure but not Embree's).
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ import numpy as np
 from rtecl.accel import STRUCTURES, BuildParams, build
 from rtecl.camera import camera_for
 from rtecl.catalog import find_scene_file, load_scene
-from rtecl.device import runtime
+from rtecl.device import runtime, usable
+from rtecl.opencl.probe import runtime_label
 from rtecl.host.ao import AOParams, ao_rays
 from rtecl.trace import Tracer
 
@@ -62,23 +66,29 @@ def rtecl_time(tracer, rays, any_hit):
     return kernel_s, (_cpu_s() - c0) / (time.perf_counter() - t0)
 
 
+def devices(specs):
+    """The runtimes to time: those named, else every device that builds (the others printed
+    with their reason)."""
+    return [runtime(d) for d in specs] if specs else [runtime(str(i)) for i in usable(report=print)]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scene", nargs="?", default=None)
     ap.add_argument("--spp", type=int, default=4, help="AO rays per pixel to time (default 4)")
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--device", default=None)
+    ap.add_argument("--device", action="append", help="devices to time (default: every one that builds)")
     ap.add_argument("--accel", action="append", choices=list(STRUCTURES),
                     help="structures to time (default: all)")
     ap.add_argument("--vertex-layout", default="copies", choices=["copies", "indexed"])
     args = ap.parse_args()
     name = args.scene or ("conference" if find_scene_file("conference") else None)
     scene = load_scene(name)
-    rt = runtime(args.device)
+    rts = devices(args.device)
     cam = camera_for(scene)
     primary = cam.rays()
     print(f"scene {scene.name}: {scene.triangle_count:,} triangles ({scene.dropped_degenerate:,} degenerate dropped), "
-          f"{cam.width}x{cam.height}, device {rt.name}")
+          f"{cam.width}x{cam.height}; devices: " + "; ".join(f"{runtime_label(rt.device)} ({rt.label})" for rt in rts))
 
     images = {}
     params = BuildParams(vertex_layout=args.vertex_layout)
@@ -90,33 +100,38 @@ def main():
             print(f"build {accel:5}: {s.build_s:6.2f} s  {s.nodes:,} nodes, depth {s.max_depth}, "
                   f"{s.bytes / 2**20:.1f} MiB, SAH {s.sah_cost:.1f}")
 
-    tracers = {a: Tracer(img, rt) for a, img in images.items()}
+    tracers = {(a, i): Tracer(img, rt) for a, img in images.items() for i, rt in enumerate(rts)}
     ref = next(iter(tracers.values())).trace(primary)
     ao, _ = ao_rays(scene, primary, ref.t, ref.prim, np.arange(len(primary)), AOParams(spp=args.spp))
     es = embree_scene(scene)
     rows = []
-    for label, rays, any_hit in (("primary", primary, False), ("AO", ao, True)):
+    for kind, rays, any_hit in (("primary", primary, False), ("AO", ao, True)):
         for tracer in tracers.values():
             tracer.trace(rays[:4096], any_hit=any_hit)  # compile and first touch
-        embree, wall, busy = [], {a: [] for a in tracers}, {a: [] for a in tracers}
+        embree, wall, busy = [], {k: [] for k in tracers}, {k: [] for k in tracers}
         for _ in range(args.repeat):  # interleaved: a slow spell hits every contender
             embree.append(embree_time(es, rays, any_hit))
-            for a, tracer in tracers.items():
+            for k, tracer in tracers.items():
                 w, b = rtecl_time(tracer, rays, any_hit)
-                wall[a].append(w)
-                busy[a].append(b)
+                wall[k].append(w)
+                busy[k].append(b)
         e = len(rays) / statistics.median(embree) / 1e6
-        for a in tracers:
-            m = len(rays) / statistics.median(wall[a]) / 1e6
-            rows.append((label, a, len(rays), m, e, statistics.median(busy[a])))
-    print(f"\n{'rays':8} {'accel':6} {'count':>10} {'rtecl Mrays/s':>14} {'embree Mrays/s':>15} {'ratio':>7} "
-          f"{'busy':>5}")
-    for label, accel, n, m, e, cores in rows:
-        print(f"{label:8} {accel:6} {n:>10,} {m:>14.2f} {e:>15.2f} {m / e:>7.2f}x {cores:>5.2f}")
-    best = max((r for r in rows if r[0] == "AO"), key=lambda r: r[3])
-    print(f"\nbest AO structure: {best[1]}, {best[3]:.2f} Mrays/s = {best[3] / best[4]:.2f}x embree "
-          f"(gate >= 1.0x, goal 1.5x; embree on one thread, rtecl on {rt.device.max_compute_units} compute "
-          f"units, {best[5]:.2f} busy)")
+        for a in images:
+            speeds = [(len(rays) / statistics.median(wall[(a, i)]) / 1e6, statistics.median(busy[(a, i)]))
+                      for i in range(len(rts))]
+            rows.append((kind, a, len(rays), speeds, e))
+    heads = [runtime_label(rt.device)[:22] for rt in rts]
+    print(f"\nMrays/s (ratio to embree, compute units busy), medians of {args.repeat}")
+    print(f"{'rays':8} {'accel':6} {'count':>10} " + " ".join(f"{h:>24}" for h in heads) + f" {'embree':>7}")
+    for kind, accel, n, speeds, e in rows:
+        cells = [f"{m:6.2f} ({m / e:4.2f}x, {b:4.2f})" for m, b in speeds]
+        print(f"{kind:8} {accel:6} {n:>10,} " + " ".join(f"{c:>24}" for c in cells) + f" {e:>7.2f}")
+    for i, rt in enumerate(rts):
+        best = max((r for r in rows if r[0] == "AO"), key=lambda r: r[3][i][0])
+        m, b = best[3][i]
+        print(f"best AO structure on {runtime_label(rt.device)}: {best[1]}, {m:.2f} Mrays/s = {m / best[4]:.2f}x embree "
+              f"(gate >= 1.0x, goal 1.5x; embree on one thread, rtecl on {rt.device.max_compute_units} compute "
+              f"units, {b:.2f} busy)")
 
 
 if __name__ == "__main__":

@@ -52,7 +52,7 @@ def main():
     img = build(sc, "bkd", progress=True)
     counts = [int(n) for n in args.units.split(",")]
     print(f"{sc.name}: {sc.triangle_count:,} triangles, {cam.width}x{cam.height}x{args.spp}, tail, "
-          f"treelets, L2 {args.l2_kb} kB, on {rt.name}", flush=True)
+          f"treelets, L2 {args.l2_kb} kB, on {rt.label}", flush=True)
     records = []
     memories = {"both": ({}, ERA_MEMORY), "unlimited": ({},), "era": (ERA_MEMORY,)}[args.memory]
     for memory in memories:

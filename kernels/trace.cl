@@ -20,8 +20,22 @@
 #define INSTANCES 1
 #endif
 
+#ifndef VEC_TYPE_HINT
+#define VEC_TYPE_HINT 0
+#endif
+#if VEC_TYPE_HINT
+/* Intel's CPU compiler vectorizes a kernel across work-items unless told the kernel's own vector
+ * type. Work-items of this kernel walk the tree each its own way, so lanes of one vector diverge
+ * at every node and the whole vector runs every path: with the hint (it vectorizes within a
+ * work-item only) bvh4 closest hits went from 1.96 to 10.3 Mrays/s on Conference, cbvh AO rays
+ * from 3.5 to 9.0, every output bit-identical (rtecl.trace.Tracer says where it is set). */
+#define TRACE_ATTRIBUTES __attribute__((vec_type_hint(float4)))
+#else
+#define TRACE_ATTRIBUTES
+#endif
+
 /* status[packet]: 0 done, 1 the traversal stack overflowed (the packet's results are not valid). */
-__kernel void trace(__global const uchar *image, __global const Ray *rays,
+__kernel TRACE_ATTRIBUTES void trace(__global const uchar *image, __global const Ray *rays,
                     __global Hit *hits, __global TraversalCounts *counts,
                     __global uint *status, const uint n)
 {

@@ -7,7 +7,16 @@ The package is laid out by the architecture of the machine it models:
 - ``rtecl.layouts``: every memory record as a numpy dtype, mirrored in ``kernels/layouts.h``;
 - ``rtecl.kernels``: the OpenCL sources (functional traversal now, the cycle model later);
 - ``rtecl.host``: what the general-purpose cores do (ray generation, shading);
+- ``rtecl.opencl`` / ``rtecl.device``: the OpenCL runtimes and the device the kernels run on;
 - ``rtecl.cli``: the ``rtecl`` command.
+
+Importing the package registers Intel's CPU runtime with the OpenCL ICD loader
+(``rtecl.opencl.icd``): it must happen before the process's first OpenCL call.
 """
 
+from rtecl.opencl import icd as _icd
+
 __version__ = "0.1.0"
+
+#: What importing rtecl did about Intel's CPU runtime (``rtecl devices`` prints it).
+ICD_REGISTRATION = _icd.register()

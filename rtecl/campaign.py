@@ -213,9 +213,17 @@ def execute(task: Task) -> dict:
 
 
 def failure(task: Task, error: BaseException) -> dict:
-    """The record of a run that failed: kept in results.jsonl, run again on resume."""
-    return {"status": "failed", "key": task.key, "model_version": model_version(), "scene": task.run.scene,
-            "label": task.run.label, "error": f"{type(error).__name__}: {error}".splitlines()[0]}
+    """The record of a run that failed: kept in results.jsonl, run again on resume; with where it
+    ran, if the device could be opened."""
+    from rtecl.device import runtime
+
+    rec = {"status": "failed", "key": task.key, "model_version": model_version(), "scene": task.run.scene,
+           "label": task.run.label, "error": f"{type(error).__name__}: {error}".splitlines()[0]}
+    try:
+        rec["provenance"] = runtime(task.device).provenance()
+    except RteclError:
+        pass  # the device itself is what failed: the error says so
+    return rec
 
 
 def execute_or_fail(task: Task) -> dict:
@@ -228,15 +236,16 @@ def execute_or_fail(task: Task) -> dict:
         return rec
 
 
-#: PoCL's CPU driver runs one thread per compute unit; a campaign worker gets one, so that
-#: workers do not oversubscribe the cores (POCL_MAX_PTHREAD_COUNT is the pre-3.0 name).
-PIN_POCL = {"POCL_CPU_MAX_CU_NUM": "1", "POCL_MAX_PTHREAD_COUNT": "1"}
+#: The CPU runtimes run one thread per core; a campaign worker gets one, so that workers do not
+#: oversubscribe the cores: PoCL (POCL_MAX_PTHREAD_COUNT is its pre-3.0 name) and Intel's
+#: (its TBB workers).
+PIN_CPU_RUNTIMES = {"POCL_CPU_MAX_CU_NUM": "1", "POCL_MAX_PTHREAD_COUNT": "1", "CL_CONFIG_CPU_TBB_NUM_WORKERS": "1"}
 
 
 def execute_on_worker(task: Task) -> dict:
-    """``execute_or_fail`` in a Dask worker, pinning PoCL to one compute unit before the
+    """``execute_or_fail`` in a Dask worker, pinning the CPU runtimes to one thread before the
     worker's first OpenCL call (a worker the user started keeps any setting of its own)."""
-    for name, value in PIN_POCL.items():
+    for name, value in PIN_CPU_RUNTIMES.items():
         os.environ.setdefault(name, value)
     return execute_or_fail(task)
 
@@ -292,7 +301,7 @@ def _client(cluster: str, jobs: int, echo):
         # is one long numpy and OpenCL loop it cost 4-5% of the run's host time, for a profile
         # nobody reads. The workers inherit this configuration through their nannies.
         with dask.config.set({"distributed.worker.profile.enabled": False}):
-            lc = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, env=dict(PIN_POCL),
+            lc = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, env=dict(PIN_CPU_RUNTIMES),
                               silence_logs=logging.ERROR, dashboard_address=":0")
         client = Client(lc)
     else:
@@ -455,8 +464,18 @@ def _writers(study: str):
 def notes(records: list[dict], failed: list[dict], current: str) -> str:
     """tables.md's closing section: results kept from older models (their columns are marked
     †) and runs that failed."""
+    from rtecl.provenance import describe
+
     stale = [r for r in records if r["stale"]]
     lines = ["", "## Notes", "", f"Model version {current}."]
+    where: dict[str, int] = {}
+    for r in records + failed:
+        if r.get("provenance"):
+            line = describe(r["provenance"])
+            where[line] = where.get(line, 0) + 1
+    if where:
+        lines += ["", "Where the runs ran (device, OpenCL platform and driver, host CPU, rtecl commit):", ""]
+        lines += [f"- {n} run{'s' if n > 1 else ''}: {line}" for line, n in where.items()]
     if stale:
         lines += ["", "† Results kept from an older model version with --reuse-stale:", ""]
         lines += [f"- {r['scene']} {r['label']}: {r.get('model_version') or 'unversioned'}" for r in stale]

@@ -49,8 +49,8 @@ def device_option(f):
     """``--device``: an index from ``rtecl devices`` or a name substring (default: see rtecl.device)."""
     return click.option(
         "--device", "device", default=None, envvar="RTECL_DEVICE",
-        help="OpenCL device: index from `rtecl devices` or a name substring "
-             "(default: PYOPENCL_CTX, else the first GPU, else the PoCL CPU device).",
+        help="OpenCL device: index from `rtecl devices` or a name substring (default: PYOPENCL_CTX, "
+             "else the first that builds of a GPU, PoCL's CPU device, Intel's CPU runtime).",
     )(f)
 
 
@@ -128,13 +128,28 @@ def cli():
 
 @cli.command()
 def devices():
-    """List OpenCL platforms and devices with compute units and memory."""
-    from rtecl.device import all_devices, choose_device, describe
+    """List OpenCL platforms and devices: compute units, memory, and whether each can build
+    rtecl's kernels (with the driver's reason where it cannot)."""
+    import rtecl
+    from rtecl.device import all_devices, default_device, describe
+    from rtecl.opencl.probe import is_emulator, probe, runtime_label
 
-    default = choose_device(None)
-    for i, d in enumerate(all_devices()):
-        mark = " (default)" if d.int_ptr == default.int_ptr else ""
-        click.echo(f"{i}: {describe(d)}{mark}")
+    devs = all_devices()
+    try:
+        default = default_device(devs).int_ptr
+    except RteclError:
+        default = None  # listed below with each device's reason
+    for i, d in enumerate(devs):
+        found = probe(d)
+        if found.ok:
+            status = runtime_label(d) + (" (default)" if d.int_ptr == default else
+                                         ", emulator: never the default" if is_emulator(d) else "")
+        else:
+            status = f"cannot build: {found.reason}"
+        click.echo(f"{i}: {describe(d)}; {status}")
+    click.echo(rtecl.ICD_REGISTRATION.line())
+    if default is None:
+        default_device(devs)  # the one-line error: why nothing builds, and what to install
 
 
 @cli.group()
@@ -187,7 +202,7 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_s
         names = [*STRUCTURES, *(map(two_level_name, STRUCTURES) if shared_meshes(sc) else ())]
     else:
         names = [_accel_name(a, two_level) for a in accels]
-    click.echo(f"{'accel':6} {'nodes':>10} {'leaves':>10} {'depth':>6} {'MiB':>8} {'SAH':>9} {'build s':>8}  fits {rt.name}")
+    click.echo(f"{'accel':6} {'nodes':>10} {'leaves':>10} {'depth':>6} {'MiB':>8} {'SAH':>9} {'build s':>8}  fits {rt.label}")
     for a in names:
         img = _build(sc, a, bins, leaf_size, cache_dir, vertex_layout=vertex_layout)
         s = img.stats
@@ -269,12 +284,12 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
         "any_hit": any_hit, "rays": int(len(rays)),
         "hits": int(res.hit.sum()), "build_s": img.stats.build_s, "trace_s": res.kernel_s,
         "mrays_per_s": len(rays) / res.kernel_s / 1e6 if res.kernel_s > 0 else None,
-        "device": rt.name,
+        "device": rt.name, "provenance": rt.provenance(),
     }
     if json_path:
         write_text(json_path, "--json", json.dumps(report, indent=2))
     click.echo(f"{report['rays']:,} rays, {report['hits']:,} hits, {res.kernel_s * 1e3:.1f} ms kernel "
-               f"({report['mrays_per_s'] or 0:.2f} Mrays/s) on {rt.name}")
+               f"({report['mrays_per_s'] or 0:.2f} Mrays/s) on {rt.label}")
 
 
 @cli.command()
@@ -313,7 +328,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
     click.echo(f"{out_path}: {cam.width}x{cam.height}, {sc.name} ({sc.triangle_count:,} triangles, "
                f"{_accel_name(accel, two_level)}, {vertex_layout} vertices), "
                f"{rays:,} rays in {res.trace_s:.2f} s kernel / {res.wall_s:.2f} s wall "
-               f"({rays / max(res.trace_s, 1e-9) / 1e6:.2f} Mrays/s) on {rt.name}")
+               f"({rays / max(res.trace_s, 1e-9) / 1e6:.2f} Mrays/s) on {rt.label}")
 
 
 @cli.command()
@@ -431,7 +446,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {_accel_name(accel, two_level)}, "
                f"{vertex_layout} vertices, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
                f"treelets {'on' if cfg.treelets else 'off'}, {cfg.units} unit{'s' if cfg.units > 1 else ''}, "
-               f"{cam.width}x{cam.height}x{spp} on {rt.name}")
+               f"{cam.width}x{cam.height}x{spp} on {rt.label}")
     if rec["approximate"]:
         click.echo(f"APPROXIMATE: {parts} bands simulated apart and merged (--parts; the image and the rays "
                    f"are exact, the other figures not: see README)")
@@ -486,8 +501,30 @@ def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, de
                  study=study, cluster=cluster, reuse_stale=reuse_stale)
 
 
+def _opencl_step(tb) -> str:
+    """The innermost rtecl function of a traceback: the step an OpenCL error happened in."""
+    import traceback
+
+    import rtecl.host
+    import rtecl.kernels
+
+    roots = [Path(m.__file__).resolve().parent for m in (sys.modules["rtecl"], rtecl.host, rtecl.kernels)]
+    frames = [f for f in traceback.extract_tb(tb) if any(Path(f.filename).resolve().is_relative_to(r) for r in roots)]
+    if not frames:
+        return "an OpenCL call"
+    f = frames[-1]
+    return f"{f.name} ({Path(f.filename).name}:{f.lineno})"
+
+
 def main(argv=None):
-    """Entry point: run the CLI, turning rtecl errors into one line and exit status 2."""
+    """Entry point: run the CLI. Errors in the input are one line and exit status 2, and so is an
+    OpenCL error at run time (naming the device and the step); anything else is a bug in rtecl:
+    one line saying so and exit status 3 (the traceback with RTECL_DEBUG=1)."""
+    import pyopencl as cl
+
+    from rtecl.errors import InternalError
+
+    debug = os.environ.get("RTECL_DEBUG", "0") not in ("", "0")
     try:
         cli.main(args=argv, prog_name="rtecl", standalone_mode=False)
     except click.exceptions.Abort:
@@ -500,9 +537,26 @@ def main(argv=None):
     except RteclError as e:
         click.echo(f"rtecl: error: {e}", err=True)
         sys.exit(e.exit_code)
+    except cl.Error as e:
+        if debug:
+            raise
+        from rtecl.device import ACTIVE
+
+        where = ", ".join(dict.fromkeys(rt.label for rt in ACTIVE)) or "the OpenCL runtime"
+        what = " ".join(str(e).split())
+        click.echo(f"rtecl: error: OpenCL error on {where} in {_opencl_step(e.__traceback__)}: {what}", err=True)
+        sys.exit(2)
     except OSError as e:
         click.echo(f"rtecl: error: {e.filename or ''}: {e.strerror or e}", err=True)
         sys.exit(2)
+    except Exception as e:  # noqa: BLE001 - anything else is a bug, reported as one
+        if debug:
+            raise
+        kind = "internal consistency check failed" if isinstance(e, InternalError) else type(e).__name__
+        msg = " ".join(str(e).split())
+        click.echo(f"rtecl: internal error (a bug in rtecl, please report it): {kind}: {msg} "
+                   f"(RTECL_DEBUG=1 shows the traceback)", err=True)
+        sys.exit(InternalError.exit_code)
 
 
 if __name__ == "__main__":

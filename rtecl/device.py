@@ -2,15 +2,22 @@
 
 Device choice, in order: an explicit ``--device`` (index in ``rtecl devices`` or a
 case-insensitive substring of the device or platform name); ``PYOPENCL_CTX`` (PyOpenCL's own
-``platform:device`` syntax); else the first GPU, else the first CPU device (PoCL).
+``platform:device`` syntax); else the first device that can build rtecl's kernels
+(``rtecl.opencl.probe``) in the order of ``default_rank``: a GPU, then PoCL's CPU device, then
+Intel's CPU runtime, then any other CPU device. Emulators are never the default. A device that
+cannot build is listed with its driver's reason, and naming it is refused with that reason.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import os
+import platform
+import sys
+import tempfile
 import threading
 import warnings
 
@@ -19,6 +26,19 @@ import pyopencl as cl
 
 from rtecl.errors import DeviceError
 from rtecl.kernels import KERNEL_DIR
+from rtecl.opencl import icd
+from rtecl.opencl.probe import BUILD_OPTIONS, first_error, is_emulator, is_intel_cpu_runtime, is_pocl, probe
+
+
+def _install_hint() -> str:
+    """What to install or set for a CPU device on this operating system and architecture."""
+    if icd.opted_out() and icd.intel_library() is not None:
+        return f"Intel's CPU runtime is installed, but {icd.OPT_OUT}=0 keeps rtecl from registering it: unset it"
+    if sys.platform.startswith("linux") and platform.machine() == "x86_64":
+        return ("install PoCL and Intel's CPU runtime, rtecl's own dependencies here (python -m pip install "
+                "'pyopencl[pocl]' intel-opencl-rt intel-cmplr-lib-rt), or a GPU's OpenCL driver")
+    return (f"Intel's CPU runtime is not on PyPI for {sys.platform} {platform.machine()}: install "
+            f"'pyopencl[pocl]' where PoCL has a wheel for it, or your GPU vendor's OpenCL driver")
 
 
 def all_devices() -> list[cl.Device]:
@@ -26,45 +46,118 @@ def all_devices() -> list[cl.Device]:
     try:
         platforms = cl.get_platforms()
     except cl.Error as e:  # no ICD at all
-        raise DeviceError(f"no OpenCL platform found ({e}); install pyopencl[pocl]") from None
-    return [d for p in platforms for d in p.get_devices()]
+        raise DeviceError(f"no OpenCL platform found ({e}); {_install_hint()}") from None
+    devs = [d for p in platforms for d in p.get_devices()]
+    missing = icd.missing_filenames()
+    if missing:
+        there = "; ".join(f"{i}: {label(d)}" for i, d in enumerate(devs)) or "none"
+        raise DeviceError(f"OCL_ICD_FILENAMES names {', '.join(missing)}, which does not exist (the loader "
+                          f"skips it without a word); devices found without it: {there}; correct the path "
+                          f"or remove it from OCL_ICD_FILENAMES")
+    return devs
+
+
+def label(dev: cl.Device) -> str:
+    """``name [platform]``."""
+    return f"{dev.name.strip()} [{dev.platform.name.strip()}]"
 
 
 def describe(dev: cl.Device) -> str:
     """One line: name, platform, type, compute units, memory."""
-    kind = cl.device_type.to_string(dev.type).replace("ALL | ", "")
+    kind = " | ".join(t for t in ("GPU", "CPU", "ACCELERATOR", "CUSTOM") if dev.type & getattr(cl.device_type, t))
     return (
-        f"{dev.name.strip()} [{dev.platform.name.strip()}] {kind}, "
+        f"{label(dev)} {kind}, "
         f"{dev.max_compute_units} compute units, {dev.global_mem_size / 2**30:.1f} GiB, "
         f"max alloc {dev.max_mem_alloc_size / 2**30:.1f} GiB"
     )
+
+
+def default_rank(dev: cl.Device) -> int | None:
+    """``dev``'s place in the default order (lower first), None for an emulator. GPUs first:
+    the engine's launches are one work-item per engine, but the functional kernels and several
+    engines at once gain from a GPU's width. Then PoCL, the project's reference runtime (the
+    recorded counter fixtures were taken on it, and it is open source), then Intel's CPU
+    runtime, which runs where PoCL's LLVM 14 cannot target the CPU (README, Devices)."""
+    if is_emulator(dev):
+        return None
+    if dev.type & cl.device_type.GPU:
+        return 0
+    if is_pocl(dev):
+        return 1
+    if is_intel_cpu_runtime(dev):
+        return 2
+    return 3
+
+
+def default_device(devs: list[cl.Device]) -> cl.Device:
+    """The first device of ``devs`` in the default order that can build rtecl's kernels."""
+    ranked = sorted((r, i) for i, d in enumerate(devs) if (r := default_rank(d)) is not None)
+    for _, i in ranked:
+        if probe(devs[i]).ok:
+            return devs[i]
+    listing = "; ".join(f"{i}: {label(d)}: " + ("emulator, never the default" if default_rank(d) is None
+                                                 else probe(d).reason) for i, d in enumerate(devs))
+    raise DeviceError(f"no OpenCL device here can build rtecl's kernels ({listing or 'no devices'}); "
+                      f"{_install_hint()}")
+
+
+def usable(report=None) -> list[int]:
+    """Indices (as ``rtecl devices`` numbers them) of the devices that build rtecl's kernels,
+    emulators left out; ``report`` (e.g. print) gets one line for each device that cannot."""
+    out = []
+    for i, d in enumerate(all_devices()):
+        found = probe(d)
+        if found.ok and not is_emulator(d):
+            out.append(i)
+        elif report is not None:
+            report(f"device {i}, {label(d)}: left out, " + (f"it cannot build ({found.reason})" if not found.ok
+                                                             else "an emulator"))
+    return out
+
+
+def _working(devs: list[cl.Device]) -> str:
+    """The devices that build, for an error message."""
+    ok = [f"{i}: {label(d)}" for i, d in enumerate(devs) if probe(d).ok and not is_emulator(d)]
+    return "; ".join(ok) if ok else f"none ({_install_hint()})"
+
+
+def _buildable(dev: cl.Device, devs: list[cl.Device], asked: str) -> cl.Device:
+    """``dev`` if it can build rtecl's kernels, else a one-line error naming why and what can."""
+    found = probe(dev)
+    if not found.ok:
+        raise DeviceError(f"{asked}: {label(dev)} cannot build rtecl's kernels ({found.reason}); devices that "
+                          f"work: {_working(devs)}")
+    return dev
 
 
 def choose_device(spec: str | None = None) -> cl.Device:
     """The device named by ``spec`` (index or name substring), else PYOPENCL_CTX, else the default."""
     devs = all_devices()
     if not devs:
-        raise DeviceError("no OpenCL device found; install pyopencl[pocl] for the PoCL CPU device")
-    listing = "; ".join(f"{i}: {d.name.strip()}" for i, d in enumerate(devs))
+        raise DeviceError(f"the OpenCL platforms here have no device; {_install_hint()}")
     if spec is not None and str(spec).strip() != "":
         s = str(spec).strip()
+        listing = "; ".join(f"{i}: {label(d)}" for i, d in enumerate(devs))
         if s.isdigit():
             i = int(s)
             if i >= len(devs):
-                raise DeviceError(f"--device {s}: no such device index (devices: {listing})")
-            return devs[i]
+                raise DeviceError(f"--device {s}: no such device index (devices: {listing}); give an index or "
+                                  f"a name part that `rtecl devices` lists")
+            return _buildable(devs[i], devs, f"--device {s}")
         hits = [d for d in devs if s.lower() in f"{d.name} {d.platform.name}".lower()]
         if not hits:
-            raise DeviceError(f"--device {s!r}: no device matches (devices: {listing})")
-        return hits[0]
+            raise DeviceError(f"--device {s!r}: no device matches (devices: {listing}); give an index or a "
+                              f"name part that `rtecl devices` lists")
+        # Of several matches, the first that builds (--device cpu on a machine whose PoCL cannot).
+        return next((d for d in hits if probe(d).ok), None) or _buildable(hits[0], devs, f"--device {s!r}")
     ctx_env = os.environ.get("PYOPENCL_CTX")
     if ctx_env:
         try:
-            return cl.create_some_context(interactive=False).devices[0]
+            dev = cl.create_some_context(interactive=False).devices[0]
         except Exception as e:
             raise DeviceError(f"PYOPENCL_CTX={ctx_env!r}: {e}") from None
-    gpus = [d for d in devs if d.type & cl.device_type.GPU]
-    return (gpus or devs)[0]
+        return _buildable(dev, devs, f"PYOPENCL_CTX={ctx_env!r}")
+    return default_device(devs)
 
 
 @dataclasses.dataclass(eq=False)  # hashed by identity: other modules memoise on it
@@ -87,6 +180,11 @@ class Runtime:
     @property
     def name(self) -> str:
         return self.device.name.strip()
+
+    @property
+    def label(self) -> str:
+        """``device [platform]``: two runtimes may share a device's name (PoCL's and Intel's)."""
+        return label(self.device)
 
     @property
     def is_cpu(self) -> bool:
@@ -113,8 +211,7 @@ class Runtime:
 
     def _build(self, source: str, defines: tuple[tuple[str, str], ...]) -> cl.Program:
         text = (KERNEL_DIR / source).read_text()
-        # Correctly rounded division keeps the kernels bit-exact against the numpy references.
-        opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2", "-cl-fp32-correctly-rounded-divide-sqrt"]
+        opts = [f"-I{KERNEL_DIR}", *BUILD_OPTIONS]
         opts += [f"-D{k}={v}" for k, v in defines] + os.environ.get("RTECL_KERNEL_OPTIONS", "").split()
         if self.is_cpu:  # hints for the simulator's own caches (engine_queues.h)
             opts.append("-DCPU_DEVICE=1")
@@ -129,16 +226,43 @@ class Runtime:
             warnings.simplefilter("ignore", cl.CompilerWarning)
             try:
                 return cl.Program(self.context, text).build(options=opts)
-            except cl.RuntimeError as e:
-                raise DeviceError(f"kernels/{source}: build failed on {self.name}: {e}") from None
+            except cl.Error as e:
+                log = _keep_log(source, self, str(e))
+                raise DeviceError(f"kernels/{source}: build failed on {self.label}: {first_error(str(e))} "
+                                  f"(full log: {log})") from None
 
     def kernel(self, source: str, name: str, defines: tuple = ()) -> cl.Kernel:
         """This runtime's kernel object, retrieved once (``prg.name`` in a loop re-creates it
         each time). Whoever sets its arguments sets them for every user of this runtime."""
         key = (source, name, defines)
         if key not in self._kernels:
-            self._kernels[key] = cl.Kernel(self.program(source, defines), name)
+            self._kernels[key] = self.new_kernel(source, name, defines)
         return self._kernels[key]
+
+    def new_kernel(self, source: str, name: str, defines: tuple = ()) -> cl.Kernel:
+        """A kernel object of its own (for a user that sets its arguments once), or a one-line
+        error where the device builds the program but yields no kernel (Oclgrind, on LLVM
+        intrinsics it lacks, which it reports on the process's stderr: folded in here)."""
+        program = self.program(source, defines)
+        kernel = error = None
+        with native_stderr() as said:
+            try:
+                kernel = cl.Kernel(program, name)
+            except cl.Error as e:
+                error = e
+        if kernel is not None:
+            sys.stderr.write(said[0])  # nothing the driver said is lost
+            return kernel
+        log = program.get_build_info(self.device, cl.program_build_info.LOG) or ""
+        why = " ".join(" ".join(said).split()) or (first_error(log) if log.strip() else "the build log is empty")
+        raise DeviceError(f"kernels/{source}: kernel {name!r} cannot be created on {self.label} ({error}): {why}")
+
+    def provenance(self) -> dict:
+        """Where a result was computed: platform, device, their versions, the host CPU and the
+        project's commit (rtecl.provenance)."""
+        from rtecl.provenance import provenance
+
+        return provenance(self.device)
 
     def check_fits(self, nbytes: int, what: str) -> None:
         """Refuse a buffer the device cannot allocate, naming it and both sizes."""
@@ -163,4 +287,44 @@ def runtime(spec: str | None = None) -> Runtime:
     dev = choose_device(spec)
     ctx = cl.Context([dev])
     queue = cl.CommandQueue(ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    return Runtime(dev, ctx, queue)
+    rt = Runtime(dev, ctx, queue)
+    ACTIVE.append(rt)
+    return rt
+
+
+@contextlib.contextmanager
+def native_stderr():
+    """Collect what native code writes to file descriptor 2 while the block runs: the list it
+    yields holds the text afterwards. Python's own sys.stderr is flushed first, so nothing is
+    reordered; the caller passes the text on or folds it into its error."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    said: list[str] = []
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            said.append(tmp.read().decode(errors="replace"))
+
+
+#: The runtimes this process made, in order: an OpenCL error the CLI reports names their devices.
+ACTIVE: list[Runtime] = []
+
+
+def _keep_log(source: str, rt: Runtime, message: str) -> str:
+    """Write a failed build's whole message (log, options) where the user can read it; its path,
+    or a note that it could not be written."""
+    from rtecl.catalog import cache_dir
+
+    stem = "".join(c if c.isalnum() else "-" for c in f"{source}-{rt.label}").strip("-")
+    path = cache_dir() / "build-logs" / f"{stem}.log"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(message)
+    except OSError as e:
+        return f"not written: {e.strerror or e}"
+    return str(path)

@@ -3,6 +3,7 @@
 Every problem caused by the input (a file, a name, an option, a ray array) is raised as an
 ``RteclError`` subclass whose message is one line naming the file or field and what was expected.
 The CLI prints it as ``rtecl: error: <message>`` and exits with status 2, without a traceback.
+A broken invariant of rtecl's own is an ``InternalError``: a bug, not bad input (exit status 3).
 """
 
 
@@ -18,3 +19,10 @@ class InputError(RteclError):
 
 class DeviceError(RteclError):
     """An unknown OpenCL device, or a workload that does not fit the chosen device."""
+
+
+class InternalError(Exception):
+    """An internal consistency check failed: a bug in rtecl, whatever the input. The CLI says
+    so in one line and exits with status 3 (``RTECL_DEBUG=1`` shows the traceback)."""
+
+    exit_code = 3

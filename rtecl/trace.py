@@ -26,6 +26,15 @@ LOCAL_SIZE = 64
 DEFAULT_PACKET = 1
 
 
+def vec_type_hint_pays(rt: Runtime) -> bool:
+    """Whether the trace kernel is built with its vector type hint on ``rt``'s device: on Intel's
+    CPU runtime, which otherwise vectorizes across work-items (README, Devices: 2-5x faster
+    there). Elsewhere without: PoCL and GPUs were not measured faster with it."""
+    from rtecl.opencl.probe import is_intel_cpu_runtime
+
+    return is_intel_cpu_runtime(rt.device)
+
+
 class StackOverflowError(RteclError):
     """A ray needed more traversal stack entries than the kernel was built with."""
 
@@ -78,9 +87,12 @@ class Tracer:
     """A structure resident on one device, traced by the functional kernel."""
 
     def __init__(self, image: AccelImage, rt: Runtime, stack_size: int | None = None,
-                 packet: int = DEFAULT_PACKET):
+                 packet: int = DEFAULT_PACKET, vec_type_hint: bool | None = None):
+        """``vec_type_hint``: build the kernel with ``vec_type_hint(float4)`` (kernels/trace.cl);
+        None: where it measured faster (``vec_type_hint_pays``). Results do not depend on it."""
         if packet not in (1, 2, 4, 8, 16):
             raise InputError(f"packet size: expected 1, 2, 4, 8 or 16 rays, got {packet!r}")
+        hint = vec_type_hint_pays(rt) if vec_type_hint is None else vec_type_hint
         self.image = image
         self.rt = rt
         self.packet = packet
@@ -94,7 +106,8 @@ class Tracer:
         self._capacity, self._device = 0, None
         self.defines = (("ACCEL", str(int(image.layout))), ("VERTEX_LAYOUT", str(int(image.vertex_layout))),
                         ("INSTANCES", str(int(len(image.instances) > 0))),
-                        ("STACK_SIZE", str(self.stack_size)), ("PACKET", str(packet)))
+                        ("STACK_SIZE", str(self.stack_size)), ("PACKET", str(packet)),
+                        ("VEC_TYPE_HINT", str(int(hint))))
 
     def kernel(self, any_hit: bool):
         """The closest-hit or the any-hit build of trace.cl (built on first use; the runtime

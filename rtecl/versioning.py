@@ -22,6 +22,9 @@ import rtecl
 PRESENTATION = frozenset({
     "rtecl/cli.py", "rtecl/campaign.py", "rtecl/tables.py", "rtecl/plots.py", "rtecl/units_report.py",
     "rtecl/formats_report.py", "rtecl/claims.py", "rtecl/published.py", "rtecl/versioning.py", "rtecl/errors.py",
+    # Which runtime runs the kernels and what a record says of it (the build options, which do
+    # change figures, live in rtecl/opencl/probe.py, part of the model).
+    "rtecl/provenance.py", "rtecl/opencl/__init__.py", "rtecl/opencl/icd.py", "rtecl/opencl/cpu.py",
 })
 
 

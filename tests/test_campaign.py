@@ -94,13 +94,13 @@ def test_dask_scheduler_and_local_cluster_give_the_serial_records(capsys, tmp_pa
 def _worker_settings():
     import dask
 
-    return dask.config.get("distributed.worker.profile.enabled"), {k: os.environ.get(k) for k in campaign.PIN_POCL}
+    return dask.config.get("distributed.worker.profile.enabled"), {k: os.environ.get(k) for k in campaign.PIN_CPU_RUNTIMES}
 
 
 def test_local_cluster_workers_run_unprofiled_on_one_pocl_compute_unit():
     client = campaign._client("local", 1, lambda line: None)
     try:
-        assert list(client.run(_worker_settings).values()) == [(False, campaign.PIN_POCL)]
+        assert list(client.run(_worker_settings).values()) == [(False, campaign.PIN_CPU_RUNTIMES)]
     finally:
         cluster = client.cluster
         client.close()

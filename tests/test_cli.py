@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -229,6 +230,21 @@ def test_simulate_json_and_image(capsys, tmp_path, shader, l2):
     assert rec["config"]["l1_node_kb"] == rec["config"]["l1_vertex_kb"] == 8
     assert rec["config"]["threads"] == 16
     assert (rec["l2_hit_nodes"] is None) == (l2 == "--no-l2")
+    # Where it ran: the device's platform and versions, the host CPU, this checkout's commit.
+    import subprocess
+
+    import rtecl
+    from rtecl.device import runtime
+    from rtecl.opencl.cpu import host_cpu
+
+    dev, prov = runtime(None).device, rec["provenance"]
+    assert (prov["platform"], prov["device"], prov["driver_version"]) == (
+        dev.platform.name.strip(), dev.name.strip(), dev.driver_version.strip())
+    assert prov["platform_version"] == dev.platform.version.strip() and prov["cpu"] == host_cpu().short()
+    checkout = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(checkout), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if Path(rtecl.__file__).resolve().parent == checkout / "rtecl":  # an editable install of this checkout
+        assert prov["commit"] == (head.stdout.strip() if head.returncode == 0 else None)
     assert rec["queue_switches"] is None and rec["avg_queue_size"] is None
     # One primary ray per pixel and 2 AO rays per primary hit, whichever the shader.
     assert rec["rays"] == 12 * 8 + 2 * int(primary_hits(load_scene("tiny"), 12, 8).sum())

@@ -22,6 +22,7 @@ from rtecl.procedural import BUILTIN_SCENES
 from rtecl.reference import brute_force
 from rtecl.render import render_ao
 from rtecl.scene import Scene
+from rtecl.errors import InternalError
 from rtecl.trace import Tracer
 
 import raygen
@@ -514,9 +515,9 @@ def test_spawn_words_come_back_with_results_and_the_host_owes_what_the_engine_co
     words = np.where(np.arange(len(rays)) % 3 == 0, R.SpawnWord.make(5, 2, bound=True), R.SpawnWord.make(3, 1))
     eng.submit(queue_records(rays, np.arange(len(rays), dtype=np.uint32), any_hit=False, spawn=words))
     eng.start(10**9)
-    with pytest.raises(RuntimeError, match="already running"):
+    with pytest.raises(InternalError, match="already running"):
         eng.start(10)
-    with pytest.raises(RuntimeError, match="launch is running"):
+    with pytest.raises(InternalError, match="launch is running"):
         eng.shaded(np.zeros(0, R.RESULT))
     results, stop = eng.finish()
     # The first thread to retire is idle while its results' rays are coming: the engine stops.

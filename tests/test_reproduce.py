@@ -28,6 +28,13 @@ def test_quick_campaign_runs_everything_once_and_resumes(capsys, tmp_path):
         assert all(r["rays"] == r["counters"]["rays_submitted"] > 0 for r in mine)
     tables = (tmp_path / "tables.md").read_text()
     assert "## tiny" in tables and "## foliage" in tables and "Table 3" in tables
+    # Where every line ran, named once in tables.md.
+    prov = {json.dumps(r["provenance"], sort_keys=True) for r in recs}
+    assert len(prov) == 1
+    where = json.loads(prov.pop())
+    assert {"platform", "platform_version", "device", "driver_version", "cpu", "commit"} <= where.keys()
+    assert tables.count(f"- 32 runs: {where['device']} [{where['platform']}], {where['platform_version']}, driver "
+                        f"{where['driver_version']}; host CPU {where['cpu']}") == 1
     assert "area-aware" in tables and "The design's claims" in tables
     assert tables.count("treelets cut total memory traffic, on") == 6  # three readings, two scenes
     for name in ("throughput.png", "hit_rates.png", "bandwidth_vs_throughput.png", "traffic_per_frame.png"):

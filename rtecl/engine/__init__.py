@@ -64,6 +64,7 @@ def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "
         "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
         "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
         "height": camera.height, "spp": ao.spp, "seed": ao.seed, "device": rt.name,
+        "provenance": rt.provenance(),
     }
     if engine.treelets is not None:
         rec["treelet_summary"] = engine.treelets.summary()

@@ -15,11 +15,12 @@ from rtecl.engine import records as R
 from rtecl.engine.ahead import ShadingAhead
 from rtecl.engine.host_shading import HostShading, Spawned, needed
 from rtecl.engine.machine import Engine
-from rtecl.errors import InputError, RteclError
+from rtecl.errors import InputError, InternalError
 
 
-class ConservationError(RteclError):
-    """Rays were lost or duplicated: the frame's statistics would be wrong."""
+class ConservationError(InternalError):
+    """Rays were lost or duplicated: the frame's statistics would be wrong (a bug, whatever the
+    input)."""
 
 
 #: Counts of the host's side of a frame (frame.run_frame): its launches, its stops for shading

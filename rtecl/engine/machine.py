@@ -22,7 +22,7 @@ from rtecl.device import Runtime
 from rtecl.engine import counters
 from rtecl.engine import records as R
 from rtecl.engine.config import EngineConfig
-from rtecl.errors import InputError, RteclError
+from rtecl.errors import InputError, InternalError, RteclError
 from rtecl.host.scheduler import SCHEDULERS
 from rtecl.hostmem import keep_host_memory
 
@@ -83,16 +83,16 @@ def check_units_fit(cfg: EngineConfig, rt: Runtime, stack_cap: int | None = None
     if per_unit > have:
         raise InputError(f"one unit needs {per_unit / 2**20:.0f} MiB (threads={cfg.threads}, stack_entries="
                          f"{stack_cap}, l1_node_kb={cfg.l1_node_kb}, l1_vertex_kb={cfg.l1_vertex_kb}), more "
-                         f"than the {have / 2**20:.0f} MiB of {rt.name}'s memory a simulation may use")
+                         f"than the {have / 2**20:.0f} MiB of {rt.label}'s memory a simulation may use")
     if need > have:
         raise InputError(f"--units {cfg.units}: the units need {need / 2**20:.0f} MiB, more than "
-                         f"{have / 2**20:.0f} MiB of {rt.name}'s memory; at most {have // per_unit} "
+                         f"{have / 2**20:.0f} MiB of {rt.label}'s memory; at most {have // per_unit} "
                          f"units fit")
     local_per_unit = len(counters.NAMES) * 8  # each unit's counters, in local memory while a launch runs
     local_have = rt.device.local_mem_size - R.ENGINE_STATE.itemsize
     if local_per_unit * cfg.units > local_have:
         raise InputError(f"--units {cfg.units}: the units' counters need {local_per_unit * cfg.units} B of "
-                         f"local memory, more than the {local_have} B {rt.name} has for them; at most "
+                         f"local memory, more than the {local_have} B {rt.label} has for them; at most "
                          f"{local_have // local_per_unit} units fit")
 
 
@@ -197,7 +197,7 @@ class Engine:
             rt.check_fits(sets * ways * R.CACHE_WAY.itemsize * (1 if c == "l2" else self.units),
                           f"the {c} cache ({c}_kb={getattr(cfg, c + '_kb')})")
         # A kernel object of its own: its arguments are this engine's buffers, set once.
-        self.kernel = cl.Kernel(rt.program("engine.cl", self._defines(trace_capacity > 0)), "engine_run")
+        self.kernel = rt.new_kernel("engine.cl", "engine_run", self._defines(trace_capacity > 0))
         ctx = rt.context
         mf = cl.mem_flags
         self.d_image = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")
@@ -347,7 +347,7 @@ class Engine:
 
         free = chain(s["pool_free"]) + list(range(int(s["pool_fresh"]), self.pool_cap)) + chain(s["pool_rest"])
         if len(free) != self.pool_cap - int(s["pool_used"]):
-            raise RuntimeError(f"treelet pool: {len(free)} free records found, but {self.pool_cap} "
+            raise InternalError(f"treelet pool: {len(free)} free records found, but {self.pool_cap} "
                                f"less {int(s['pool_used'])} in use should be free")
         return free
 
@@ -359,7 +359,7 @@ class Engine:
         ``id_count`` that are not parents have none prepared. They replace what an earlier call
         prepared; not while a launch runs."""
         if self._in_flight is not None:
-            raise RuntimeError("a launch is running: finish it first")
+            raise InternalError("a launch is running: finish it first")
         rt, ctx, q = self.rt, self.rt.context, self.rt.queue
         rt.check_fits(len(records) * R.QUEUE_RAY.itemsize + id_count * 4, "the rays prepared ahead")
         fresh = len(self.spawn_first) != id_count
@@ -558,7 +558,7 @@ class Engine:
         small for a pass grows. The rays the results spawn count as coming until ``shaded`` is
         called for them."""
         if self._in_flight is not None:
-            raise RuntimeError("a launch is already running: finish it first")
+            raise InternalError("a launch is already running: finish it first")
         self.state[0]["res_count"] = 0
         self._in_flight = self._enqueue(self.now + cycles)
 
@@ -580,7 +580,7 @@ class Engine:
     def finish(self) -> tuple[np.ndarray, int]:
         """Wait for the launch ``start`` queued: its RESULT records and its EngineStop."""
         if self._in_flight is None:
-            raise RuntimeError("no launch is running")
+            raise InternalError("no launch is running")
         while True:
             end, done, state_out, _keep = self._in_flight
             done.wait()
@@ -616,7 +616,7 @@ class Engine:
         spawn: those no longer count as coming (``owed``: their ``SpawnWord.owed``, if the
         caller has it). Not while a launch runs."""
         if self._in_flight is not None:
-            raise RuntimeError("a launch is running: finish it first")
+            raise InternalError("a launch is running: finish it first")
         exact, bound = R.SpawnWord.owed(results) if owed is None else owed
         s = self.state[0]
         s["spawn_exact"] = int(s["spawn_exact"]) - exact
