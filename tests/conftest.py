@@ -94,6 +94,27 @@ def other_rt(request):
     return runtime(request.param)
 
 
+#: The background run of PoCL under emulation (cross_runtime.EmulatedPoCL), or why there is none.
+EMULATED_POCL = pytest.StashKey()
+
+
+def pytest_collection_finish(session):
+    """Start PoCL under emulation now, if its test is to run, so that it runs beside the others."""
+    if any(item.originalname == "test_pocl_under_emulation_gives_the_same_frames" for item in session.items):
+        import tempfile
+
+        from cross_runtime import EmulatedPoCL
+
+        folder = Path(tempfile.mkdtemp(prefix="rtecl-emulated-pocl-"))
+        session.config.stash[EMULATED_POCL] = EmulatedPoCL.start(folder)
+
+
+def pytest_sessionfinish(session):
+    job = session.config.stash.get(EMULATED_POCL, None)
+    if job is not None and not isinstance(job, str):
+        job.stop()
+
+
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path_factory, monkeypatch):
     """Builds and parsed scenes go to one cache per test session, never the user's folder."""

@@ -16,6 +16,8 @@ cannot build (AMD family 26), it was recorded under user-mode emulation of an ol
     RTECL_EXTRA_ICD=0 OPENBLAS_CORETYPE=SandyBridge qemu-x86_64 -cpu SandyBridge \\
         "$(which python)" tests/cross_runtime.py --device portable --out tests/data/cross_runtime_pocl.json
 
+``EmulatedPoCL`` runs the same in the background of a test session.
+
 (SandyBridge: no AVX2, because qemu 7.2's AVX2 emulation miscomputes numpy's AVX2 paths; OpenBLAS
 would pick a kernel qemu cannot run. Intel's runtime does not build under qemu, hence
 RTECL_EXTRA_ICD=0.)
@@ -27,6 +29,7 @@ import argparse
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -151,6 +154,66 @@ def record(rt) -> dict:
 
     return {"provenance": rt.provenance(), "model_version": model_version(),
             "frames": list(FRAMES), "outcomes": compact(outcomes(rt))}
+
+
+#: What qemu-user emulates for PoCL: LLVM 14 knows it, and it has no AVX2 (the module's docstring).
+EMULATED_CPU = "SandyBridge"
+
+
+class EmulatedPoCL:
+    """PoCL's record of the frames, taken under qemu-user in a background process (where PoCL
+    cannot build natively), so that it runs beside the rest of a test session: about 3 minutes
+    on one core, most of it PoCL compiling the kernels under emulation."""
+
+    def __init__(self, proc, out: Path, log):
+        self.proc, self.out, self.log = proc, out, log
+
+    @classmethod
+    def start(cls, folder: Path):
+        """The running job, or a string saying why there is none."""
+        import os
+        import shutil
+        import subprocess
+
+        from rtecl.device import all_devices
+        from rtecl.opencl import icd
+        from rtecl.opencl.probe import is_pocl, probe
+
+        pocl = [d for d in all_devices() if is_pocl(d)]
+        if not pocl:
+            return "PoCL is not installed (pyopencl[pocl])"
+        if any(probe(d).ok for d in pocl):
+            return "PoCL builds natively here: test_every_runtime_gives_the_same_frames compares it live"
+        qemu = shutil.which("qemu-x86_64")
+        if qemu is None:
+            return (f"PoCL cannot build here ({probe(pocl[0]).reason}) and qemu-user is not installed (apt-get "
+                    f"install qemu-user) to run it under emulation: it is compared with its record only")
+        # Intel's runtime does not run under qemu: the child gets the loader as the user set it.
+        env = dict(icd.unregistered(os.environ), OPENBLAS_CORETYPE=EMULATED_CPU, RTECL_CACHE=str(folder / "cache"),
+                   POCL_CACHE_DIR=os.environ.get("POCL_CACHE_DIR", str(folder / "pocl-cache")))
+        env[icd.OPT_OUT] = "0"
+        out, log = folder / "pocl.json", open(folder / "pocl.log", "w+")
+        proc = subprocess.Popen([qemu, "-cpu", EMULATED_CPU, sys.executable, str(Path(__file__).resolve()),
+                                 "--device", "portable", "--out", str(out)], stdout=log, stderr=subprocess.STDOUT,
+                                env=env)
+        return cls(proc, out, log)
+
+    def record(self, timeout: float = 1200) -> dict:
+        """The record, once the job is done; an AssertionError with its output if it failed."""
+        code = self.proc.wait(timeout)
+        self.log.seek(0)
+        assert code == 0, f"PoCL under qemu exited {code}:\n" + self.log.read()[-3000:]
+        return json.loads(self.out.read_text())
+
+    def stop(self) -> None:
+        """Kill the job if it still runs, and remove its folder."""
+        import shutil
+
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+        shutil.rmtree(self.out.parent, ignore_errors=True)
 
 
 def main() -> int:
