@@ -54,8 +54,16 @@ def opted_out(environ=os.environ) -> bool:
 
 
 def intel_library() -> Path | None:
-    """The installed ``libintelocl.so`` of ``intel-opencl-rt`` (a wheel's data file: beside the
-    environment's ``lib/``, or the user scheme's for ``pip install --user``), or None."""
+    """The installed ``libintelocl.so`` of ``intel-opencl-rt`` (a wheel's data file: in the
+    environment's ``lib/``, or the user scheme's for ``pip install --user``), or None. Those two
+    places are looked at first: importing importlib.metadata alone takes 40 ms."""
+    import site
+    import sysconfig
+
+    for base in (sysconfig.get_paths()["data"], site.getuserbase()):
+        path = Path(base) / "lib" / INTEL_LIBRARY
+        if path.is_file():
+            return path.resolve()
     import importlib.metadata as md
 
     try:
