@@ -130,6 +130,23 @@ def _buildable(dev: cl.Device, devs: list[cl.Device], asked: str) -> cl.Device:
     return dev
 
 
+def find_device(spec: str, devs: list[cl.Device]) -> list[int]:
+    """Indices of the devices ``spec`` names (an index, or a case-insensitive part of the device or
+    platform name), whether they build or not; a one-line error if it names none."""
+    s = str(spec).strip()
+    listing = "; ".join(f"{i}: {label(d)}" for i, d in enumerate(devs))
+    if s.isdigit():
+        if int(s) >= len(devs):
+            raise DeviceError(f"--device {s}: no such device index (devices: {listing}); give an index or "
+                              f"a name part that `rtecl devices` lists")
+        return [int(s)]
+    hits = [i for i, d in enumerate(devs) if s.lower() in f"{d.name} {d.platform.name}".lower()]
+    if not hits:
+        raise DeviceError(f"--device {s!r}: no device matches (devices: {listing}); give an index or a "
+                          f"name part that `rtecl devices` lists")
+    return hits
+
+
 def choose_device(spec: str | None = None) -> cl.Device:
     """The device named by ``spec`` (index or name substring), else PYOPENCL_CTX, else the default."""
     devs = all_devices()
@@ -137,19 +154,10 @@ def choose_device(spec: str | None = None) -> cl.Device:
         raise DeviceError(f"the OpenCL platforms here have no device; {_install_hint()}")
     if spec is not None and str(spec).strip() != "":
         s = str(spec).strip()
-        listing = "; ".join(f"{i}: {label(d)}" for i, d in enumerate(devs))
-        if s.isdigit():
-            i = int(s)
-            if i >= len(devs):
-                raise DeviceError(f"--device {s}: no such device index (devices: {listing}); give an index or "
-                                  f"a name part that `rtecl devices` lists")
-            return _buildable(devs[i], devs, f"--device {s}")
-        hits = [d for d in devs if s.lower() in f"{d.name} {d.platform.name}".lower()]
-        if not hits:
-            raise DeviceError(f"--device {s!r}: no device matches (devices: {listing}); give an index or a "
-                              f"name part that `rtecl devices` lists")
+        hits = [devs[i] for i in find_device(s, devs)]
         # Of several matches, the first that builds (--device cpu on a machine whose PoCL cannot).
-        return next((d for d in hits if probe(d).ok), None) or _buildable(hits[0], devs, f"--device {s!r}")
+        asked = f"--device {s}" if s.isdigit() else f"--device {s!r}"
+        return next((d for d in hits if probe(d).ok), None) or _buildable(hits[0], devs, asked)
     ctx_env = os.environ.get("PYOPENCL_CTX")
     if ctx_env:
         try:

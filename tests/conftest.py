@@ -36,14 +36,14 @@ def _param(i: int, dev):
 
 def _suite_devices() -> list:
     """Parameters of the devices the whole suite runs on (the module's docstring)."""
-    from rtecl.device import all_devices, choose_device
+    from rtecl.device import all_devices, choose_device, find_device
     from rtecl.errors import RteclError
 
     try:
         devs = all_devices()
         if os.environ.get("RTECL_DEVICE"):
-            chosen = choose_device(os.environ["RTECL_DEVICE"])
-            return [_param(next(i for i, d in enumerate(devs) if d.int_ptr == chosen.int_ptr), chosen)]
+            i = find_device(os.environ["RTECL_DEVICE"], devs)[0]
+            return [_param(i, devs[i])]
         if os.environ.get("PYOPENCL_TEST"):
             from pyopencl.tools import get_test_platforms_and_devices
 
