@@ -71,14 +71,20 @@ def _scene_and_image(scene: str, accel: str, vertex_layout: str):
 
 def frame_outcome(rt, name: str) -> dict:
     """Everything frame ``name`` gives on ``rt``."""
+    return run_outcome(rt, *FRAMES[name])
+
+
+def run_outcome(rt, scene: str, accel: str, layout: str, shader: str, fields: dict, width: int = WIDTH,
+                height: int = HEIGHT, spp: int = SPP) -> dict:
+    """Everything one AO frame gives on ``rt``: ``scene`` a built-in with its size (room:0.02),
+    ``fields`` the EngineConfig's."""
     from rtecl.camera import camera_for
     from rtecl.engine import EngineConfig, simulate
     from rtecl.host.ao import AOParams
 
-    scene, accel, layout, shader, fields = FRAMES[name]
     sc, img = _scene_and_image(scene, accel, layout)
-    cam = dataclasses.replace(camera_for(sc), width=WIDTH, height=HEIGHT)
-    run = simulate(sc, img, rt, cam, AOParams(spp=SPP), EngineConfig(**fields), shader=shader)
+    cam = dataclasses.replace(camera_for(sc), width=width, height=height)
+    run = simulate(sc, img, rt, cam, AOParams(spp=spp), EngineConfig(**fields), shader=shader)
     f = run.frame
     return {"counters": f.counters, "cycles": int(f.cycles), "unit_counters": f.unit_counters,
             "channel_bytes": _bits(f.channel_bytes), "latency_histogram": _bits(f.latency_histogram),
