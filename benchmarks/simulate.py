@@ -33,14 +33,14 @@ from rtecl.accel import build
 from rtecl.accel.treelets import PARTITIONS, partition
 from rtecl.camera import camera_for
 from rtecl.catalog import find_scene_file, load_scene
-from rtecl.claims import CONFIGS, check
+from rtecl.study.claims import CONFIGS, check
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine import machine as M
 from rtecl.engine.frame import machine_counters
 from rtecl.engine.split import host_cores
 from rtecl.host.ao import AOParams
-from rtecl.published import CONFERENCE
+from rtecl.study.published import CONFERENCE
 
 ROWS = [
     ("L1 hit vertices %", "l1_hit_vertices", "{:.1f}"), ("L1 hit nodes %", "l1_hit_nodes", "{:.1f}"),

@@ -18,13 +18,13 @@ import statistics
 
 from rtecl.accel import build
 from rtecl.camera import camera_for
-from rtecl.campaign import ERA_MEMORY, UNIT_COUNTS
+from rtecl.study.runs import ERA_MEMORY, UNIT_COUNTS
 from rtecl.catalog import find_scene_file, load_scene
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
 from rtecl.host.ao import AOParams
 from rtecl.host.scheduler import SCHEDULERS
-from rtecl.units_report import l2_hit_rate
+from rtecl.study.units import l2_hit_rate
 
 
 def busiest(rec) -> str:

@@ -482,7 +482,8 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
 @device_option
 def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, device):
     """Run a whole study (resumable): results.jsonl, tables.md, plots."""
-    from rtecl.campaign import DEFAULT_SCENES, OPTIONAL_SCENES, reproduce as run_campaign
+    from rtecl.study.campaign import reproduce as run_campaign
+    from rtecl.study.runs import DEFAULT_SCENES, OPTIONAL_SCENES
     from rtecl.catalog import find_scene_file
     from rtecl.device import runtime
 

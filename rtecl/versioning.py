@@ -18,14 +18,18 @@ from pathlib import Path
 import rtecl
 
 #: Modules (relative to the package's folders) that format, plot or orchestrate results without
-#: changing a simulated figure.
+#: changing a simulated figure; a name ending in / stands for every module below it.
 PRESENTATION = frozenset({
-    "rtecl/cli.py", "rtecl/campaign.py", "rtecl/tables.py", "rtecl/plots.py", "rtecl/units_report.py",
-    "rtecl/formats_report.py", "rtecl/claims.py", "rtecl/published.py", "rtecl/versioning.py", "rtecl/errors.py",
+    "rtecl/cli.py", "rtecl/study/", "rtecl/versioning.py", "rtecl/errors.py",
     # Which runtime runs the kernels and what a record says of it (the build options, which do
     # change figures, live in rtecl/opencl/probe.py, part of the model).
     "rtecl/provenance.py", "rtecl/opencl/__init__.py", "rtecl/opencl/icd.py", "rtecl/opencl/cpu.py",
 })
+
+
+def presentation(name: str) -> bool:
+    """Whether source ``name`` (``rtecl/study/design.py``) only presents results."""
+    return name in PRESENTATION or any(name.startswith(p) for p in PRESENTATION if p.endswith("/"))
 
 
 def _sources() -> list[tuple[str, Path]]:
@@ -43,7 +47,7 @@ def _sources() -> list[tuple[str, Path]]:
             name = f"{prefix}/{path.relative_to(root).as_posix()}"
             if prefix == "rtecl" and any(path.is_relative_to(roots[k]) for k in ("host", "kernels")):
                 continue  # installed (not editable), host/ and kernels/ sit inside rtecl/: named once
-            if name not in PRESENTATION:
+            if not presentation(name):
                 out.append((name, path))
     return out
 

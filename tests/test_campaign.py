@@ -10,7 +10,8 @@ import time
 
 import pytest
 
-import rtecl.campaign as campaign
+import rtecl.study.campaign as campaign
+from rtecl.study.runs import design_runs
 from rtecl import versioning
 from rtecl.accel import BuildParams
 from rtecl.camera import camera_for
@@ -108,7 +109,7 @@ def test_local_cluster_workers_run_unprofiled_on_one_pocl_compute_unit():
 
 
 def test_workers_get_the_longest_runs_first():
-    runs = campaign.design_runs("a") + campaign.design_runs("b")
+    runs = design_runs("a") + design_runs("b")
     tasks = [campaign.Task(r, True, 2, None, f"k{i}") for i, r in enumerate(runs)]
     order = campaign.longest_first(tasks, [])
     assert sorted(order, key=tasks.index) == tasks  # a permutation
@@ -133,7 +134,7 @@ def test_unreachable_scheduler_and_bad_address(capsys, tmp_path, monkeypatch):
 def test_key_holds_every_input():
     sc = load_scene("tiny")
     cam, ao, params = camera_for(sc), AOParams(spp=2), BuildParams()
-    r = campaign.design_runs("tiny")[0]
+    r = design_runs("tiny")[0]
     base = campaign.run_key(campaign.run_inputs(r, sc.digest(), cam, ao, params, r.config.as_dict()))
     import dataclasses
 
@@ -155,7 +156,7 @@ def test_model_version_follows_the_model_sources(tmp_path, monkeypatch):
     for name in ("kernels/engine.cl", "kernels/engine_cache.h", "rtecl/engine/machine.py", "host/shaders.py",
                  "rtecl/accel/bkd.py"):
         assert name in names
-    for name in ("rtecl/cli.py", "rtecl/tables.py", "rtecl/campaign.py"):
+    for name in ("rtecl/cli.py", "rtecl/study/design.py", "rtecl/study/campaign.py"):
         assert name not in names
     source = tmp_path / "k.h"
     source.write_text("int a;")

@@ -8,10 +8,11 @@ import math
 
 from rtecl.accel import BuildParams
 from rtecl.camera import camera_for
-from rtecl.campaign import QUICK_SIZE, STUDIES, Run, design_runs, formats_runs, plan
+from rtecl.study.campaign import plan
+from rtecl.study.runs import QUICK_SIZE, STUDIES, Run, design_runs, formats_runs
 from rtecl.catalog import load_scene
 from rtecl.engine import EngineConfig
-from rtecl.formats_report import format_format_tables, write_format_plots
+from rtecl.study.formats import format_format_tables, write_format_plots
 from rtecl.host.ao import AOParams
 from test_cli import run
 

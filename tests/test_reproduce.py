@@ -3,7 +3,7 @@
 import dataclasses
 import json
 
-from rtecl.campaign import STUDIES, unit_runs
+from rtecl.study.runs import STUDIES, unit_runs
 from test_cli import run
 
 

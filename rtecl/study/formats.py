@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from rtecl.accel.params import VERTEX_LAYOUTS
-from rtecl.campaign import DEFAULT_VERTEX_LAYOUT, FORMAT_ACCELS
-from rtecl.plots import colours
+from rtecl.study.plotting import colours
+from rtecl.study.runs import DEFAULT_VERTEX_LAYOUT, FORMAT_ACCELS
 
 #: The study's machine setups, (L2, treelets), in column order.
 SETUPS = ((False, False), (True, False), (False, True), (True, True))

@@ -1,7 +1,10 @@
-"""Plots of a campaign (matplotlib, PNG): throughput per configuration, hit rates, memory traffic
-against throughput, and ray and fill traffic per frame with and without treelets. Every
-configuration has one colour of its own; for Conference the published figures stand beside ours
-(hatched bars, hollow markers), read as SPEC §5 says."""
+"""The design's study (SPEC §6), ``rtecl reproduce`` by default: ``tables.md`` with SPEC §6's tables
+per scene and the published figures beside ours (Conference), the design's claims checked under
+each accounting of memory traffic, and the plots (matplotlib, PNG): throughput per
+configuration, hit rates, memory traffic against throughput, and ray and fill traffic per frame
+with and without treelets. Every configuration has one colour of its own; for Conference the
+published figures stand beside ours (hatched bars, hollow markers), read as SPEC §5 says."""
+
 
 from __future__ import annotations
 
@@ -9,37 +12,129 @@ from pathlib import Path
 
 import numpy as np
 
-from rtecl.published import CONFERENCE, consistent
-from rtecl.tables import area_aware, table_order
+from rtecl.study.claims import check
+from rtecl.study.plotting import colours, save
+from rtecl.study.published import CONFERENCE, consistent
+
+#: (label, record key, format, scale)
+ROWS = (
+    ("L1 hit rate % vertices", "l1_hit_vertices", "{:.1f}", 1), ("L1 hit rate % nodes", "l1_hit_nodes", "{:.1f}", 1),
+    ("L1 bandwidth GB/s vertices", "l1_bw_vertices_gbs", "{:.1f}", 1),
+    ("L1 bandwidth GB/s nodes", "l1_bw_nodes_gbs", "{:.1f}", 1),
+    ("L2 hit rate % vertices", "l2_hit_vertices", "{:.1f}", 1), ("L2 hit rate % nodes", "l2_hit_nodes", "{:.1f}", 1),
+    ("L2 bandwidth GB/s vertices", "l2_bw_vertices_gbs", "{:.1f}", 1),
+    ("L2 bandwidth GB/s nodes", "l2_bw_nodes_gbs", "{:.1f}", 1),
+    ("ray traffic GB/frame (published: ray bandwidth)", "ray_gb_per_frame", "{:.3g}", 1),
+    ("fills/s + ray GB/frame (published: memory bandwidth)", "mem_bw_published_reading", "{:.1f}", 1),
+    ("ray traffic GB/s", "ray_bw_gbs", "{:.1f}", 1), ("fill traffic GB/s", "fill_bw_gbs", "{:.2f}", 1),
+    ("memory traffic GB/s (fills + rays)", "mem_bw_gbs", "{:.1f}", 1),
+    ("latency Mcycles", "latency_cycles", "{:.2f}", 1e-6), ("rays in flight", "rays_in_flight_mean", "{:,.0f}", 1),
+    ("queue switches", "queue_switches", "{:,.0f}", 1), ("avg. queue size", "avg_queue_size", "{:.0f}", 1),
+    ("treelet crossings per ray", "crossings_per_ray", "{:.2f}", 1),
+    ("throughput Mrays/s", "throughput_mrays", "{:.1f}", 1),
+)
+
+READING = (
+    "Ray traffic counts every queue record each time it crosses main memory, in each direction, at "
+    "its hardware size (README). The published \"ray bandwidth\" behaves as GB per frame (SPEC §5), "
+    "so it stands beside our GB per frame; the published \"memory bandwidth\" is per-second fills "
+    "plus that column, so it stands beside ours computed the same way. Consistent units (fills and "
+    "rays per second) are in the rows below them.")
+
+ACCELS = ("bkd", "nbvh", "cbvh")
+
+
+def area_aware(rec) -> bool:
+    """The run charges node tests by plane tests (the area-aware variant)."""
+    return bool(rec.get("config", {}).get("trav_planes_per_cycle"))
+
+
+def table_order(rec) -> tuple:
+    """Where a run's column goes: by structure, treelets, node cost, shader, L2."""
+    return (ACCELS.index(rec["accel"]), rec["treelets"], area_aware(rec), rec["shader"] != "continuation", rec["l2"])
+
+
+TABLES = (
+    ("Table 1: B-KD tree, no treelets", lambda r: r["accel"] == "bkd" and not r["treelets"] and not area_aware(r)),
+    ("Table 2: B-KD tree, treelets and the lazy scheduler",
+     lambda r: r["accel"] == "bkd" and r["treelets"] and not area_aware(r)),
+    ("Table 3: structures compared, tail shaders with treelets (one cycle per node test, and "
+     "area-aware: 4 plane tests per cycle)", lambda r: r["shader"] == "tail" and r["treelets"]),
+)
+
+
+def _cell(rec, key, fmt, scale, published):
+    v = rec.get(key)
+    ours = "-" if v is None else fmt.format(v * scale)
+    if published and key in published:
+        return f"{ours} ({fmt.format(published[key] * scale)})"
+    return ours
+
+
+def column(rec) -> str:
+    """A run's column heading."""
+    shader = "cont." if rec["shader"] == "continuation" else rec["shader"]
+    return (f"{rec['accel']} {shader} L2 {'on' if rec['l2'] else 'off'}" + (" area-aware" if area_aware(rec) else "")
+            + (" †" if rec.get("stale") else ""))
+
+
+def _published(scene, rec):
+    if scene != "conference" or rec["accel"] != "bkd" or area_aware(rec):
+        return None
+    return CONFERENCE.get((rec["shader"], rec["l2"], rec["treelets"]))
+
+
+def design_records(recs: list[dict]) -> dict | None:
+    """The eight B-KD runs of the design's study by (shader, l2, treelets), if all are there."""
+    by = {(r["shader"], r["l2"], r["treelets"]): r for r in recs if r["accel"] == "bkd" and not area_aware(r)}
+    return by if len(by) == 8 else None
+
+
+def format_tables(records: list[dict]) -> str:
+    """Markdown: per scene, Tables 1-3 with one column per configuration, then the claims."""
+    lines = ["# rtecl reproduce", "",
+             "Figures as defined in SPEC §5. For Conference, the published figures of SPEC §6 are in "
+             "parentheses (the study's mesh differs slightly: see SPEC §6).", "", READING, ""]
+    for scene in dict.fromkeys(r["scene"] for r in records):
+        recs = [r for r in records if r["scene"] == scene]
+        r0 = recs[0]
+        lines += [f"## {scene}", "", f"{r0['triangles']:,} triangles, {r0['width']}x{r0['height']}, "
+                  f"{r0['spp']} AO rays per pixel, on {r0['device']}", ""]
+        for title, keep in TABLES:
+            cols = sorted((r for r in recs if keep(r)), key=table_order)
+            if not cols:
+                continue
+            lines += [f"### {title}", "", "| | " + " | ".join(column(r) for r in cols) + " |",
+                      "|---|" + "---|" * len(cols)]
+            pub = [_published(scene, r) for r in cols]
+            for label, key, fmt, scale in ROWS:
+                if all(r.get(key) is None for r in cols):
+                    continue
+                lines.append(f"| {label} | " + " | ".join(_cell(r, key, fmt, scale, p) for r, p in zip(cols, pub)) + " |")
+            lines.append("")
+        by = design_records(recs)
+        if by:
+            lines += ["### The design's claims (SPEC §6)", ""]
+            lines += [f"- **{'holds' if v.holds else 'does not hold'}**: {v.claim} ({v.figures})" for v in check(by)]
+            lines.append("")
+    return "\n".join(lines)
+
+
+def write_tables(records: list[dict], path: Path) -> None:
+    """Write ``format_tables(records)`` to ``path``."""
+    Path(path).write_text(format_tables(records))
+
 
 MARKERS = "osD^vP*Xhp<>"
 
 
-def _published(rec):
+def _published_figures(rec):
     """The published figures of a record's configuration (Conference, B-KD), with the values
     SPEC §5's reading implies in consistent units."""
     if rec["scene"] != "conference" or rec["accel"] != "bkd" or area_aware(rec):
         return None
     pub = CONFERENCE.get((rec["shader"], rec["l2"], rec["treelets"]))
     return {**pub, **consistent(pub)} if pub else None
-
-
-def colours(n: int):
-    """n distinct colours: tab20's where they suffice, else evenly spaced hues."""
-    import matplotlib
-
-    if n <= 20:
-        return [matplotlib.colormaps["tab20"](i) for i in range(n)]
-    return [matplotlib.colormaps["hsv"](i / n) for i in range(n)]
-
-
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return path
 
 
 def write_plots(records: list[dict], out: Path) -> list[Path]:
@@ -73,7 +168,7 @@ def write_plots(records: list[dict], out: Path) -> list[Path]:
             r = by.get((s, c))
             if r is None:
                 continue
-            pub = _published(r)
+            pub = _published_figures(r)
             ax.bar(k - (0.2 if pub else 0), r["throughput_mrays"], 0.4 if pub else 0.7, color=colour[c])
             if pub:
                 ax.bar(k + 0.2, pub["throughput_mrays"], 0.4, facecolor="white", edgecolor=colour[c], hatch="///")
@@ -100,7 +195,7 @@ def write_plots(records: list[dict], out: Path) -> list[Path]:
                 if r is None or r.get(key) is None:
                     continue
                 ax.bar(j + (k - 1.5) * 0.2, r[key], 0.2, color=rate_colour[k])
-                pub = _published(r)
+                pub = _published_figures(r)
                 if pub and key in pub:
                     ax.scatter(j + (k - 1.5) * 0.2, pub[key], marker="D", facecolors="none",
                                edgecolors="black", zorder=3)
@@ -111,7 +206,7 @@ def write_plots(records: list[dict], out: Path) -> list[Path]:
         ax.legend(handles=[Patch(color=rate_colour[k], label=n) for k, (_, n) in enumerate(keys)]
                   + [Line2D([], [], marker="D", ls="", mfc="none", mec="black", label="published (SPEC §6)")],
                   fontsize=7, ncol=5)
-    paths.append(_save(fig, out / "hit_rates.png"))
+    paths.append(save(fig, out / "hit_rates.png"))
 
     # Memory traffic (fills plus rays, per second) against throughput: colour the configuration,
     # marker the scene, hollow the published figures in the same units.
@@ -119,7 +214,7 @@ def write_plots(records: list[dict], out: Path) -> list[Path]:
     marker = {s: MARKERS[i % len(MARKERS)] for i, s in enumerate(scenes)}
     for (s, c), r in by.items():
         ax.scatter(r["mem_bw_gbs"], r["throughput_mrays"], marker=marker[s], color=colour[c])
-        pub = _published(r)
+        pub = _published_figures(r)
         if pub:
             ax.scatter(pub["mem_bw_gbs"], pub["throughput_mrays"], marker=marker[s], facecolors="none",
                        edgecolors=colour[c])
@@ -133,7 +228,7 @@ def write_plots(records: list[dict], out: Path) -> list[Path]:
     ax.legend(handles=[Line2D([], [], marker=marker[s], ls="", color="grey", label=s) for s in scenes]
               + [Line2D([], [], marker="o", ls="", mfc="none", mec="grey", label="published (hollow)")],
               fontsize=7, title="scene (marker)", loc="lower left", bbox_to_anchor=(1.01, 0))
-    paths.append(_save(fig, out / "bandwidth_vs_throughput.png"))
+    paths.append(save(fig, out / "bandwidth_vs_throughput.png"))
 
     paths.append(_traffic_per_frame(records, scenes, out, plt, Patch))
     return paths
@@ -156,7 +251,7 @@ def _traffic_per_frame(records, scenes, out, plt, Patch):
                     r = recs.get((sh, l2, tl))
                     if r is None:
                         continue
-                    pub = _published(r)
+                    pub = _published_figures(r)
                     xpos = g + (slot - 3.5) * 0.1
                     ax.bar(xpos, r[key], 0.1, color=shade[hue + tl])
                     if pub:
@@ -170,4 +265,4 @@ def _traffic_per_frame(records, scenes, out, plt, Patch):
                            for _, name, hue in kinds for tl in (False, True)]
                   + [Patch(facecolor="white", edgecolor="black", hatch="///",
                            label="published, read as SPEC §5 says")], fontsize=7, ncol=3)
-    return _save(fig, out / "traffic_per_frame.png")
+    return save(fig, out / "traffic_per_frame.png")

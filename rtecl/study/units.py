@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtecl.plots import colours
+from rtecl.study.plotting import colours
 
 
 def _opts(rec) -> dict:

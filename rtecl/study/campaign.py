@@ -1,17 +1,4 @@
-"""``rtecl reproduce``: a study as one resumable campaign.
-
-Studies (``STUDIES``), per scene:
-
-- ``design`` (default), SPEC §6: shader model (tail, continuation) x L2 (off, on) x treelets
-  (off, on) on the B-KD tree, plus tail with treelets on the node BVH and the child BVH, L2 off
-  and on, with one cycle per node test (SPEC §1.2) and with the area-aware cost (4 plane tests
-  per cycle): 16 runs.
-- ``units``, SPEC §7: tail shaders on the B-KD tree with 1, 2, 4, 8, 16 units x L2 off, 1 MB,
-  4 MB x treelets off, or on with each scheduler x unlimited memory bandwidth and a GPU memory of
-  the design's era (``ERA_MEMORY``): 120 runs.
-- ``formats``, issue 10's node and vertex formats: tail shaders with L2 (off, on) x treelets (off,
-  on) on every structure of ``FORMAT_ACCELS`` with each vertex layout (``copies``, ``indexed``):
-  48 runs.
+"""``rtecl reproduce``: a study (``rtecl.study.runs``) as one resumable campaign.
 
 Every run appends its ``rtecl simulate`` record to ``results.jsonl`` with a key (the scene's
 content hash and everything else the run depends on, ``run_inputs``) and the model version
@@ -35,118 +22,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from rtecl.errors import InputError, RteclError
+from rtecl.study.runs import QUICK_SIZE, STUDIES, Run
 from rtecl.versioning import model_version
-
-#: Scenes of each study when none are given (the design's optional ones when a user has them).
-DEFAULT_SCENES = {"design": ("conference", "sponza", "sibenik", "foliage"), "units": ("conference", "foliage"),
-                  "formats": ("conference", "sponza", "foliage")}
-OPTIONAL_SCENES = ("fairyforest", "kitchen")
-
-#: Quick mode: every run at this resolution (a smoke test of the whole campaign).
-QUICK_SIZE = (32, 32)
-
-#: Plane tests per cycle of the area-aware runs (a B-KD node test then takes 1 cycle, a node-BVH
-#: one 2, a child-BVH one 3).
-AREA_AWARE = 4
-
-#: A GPU memory of the design's era: NVIDIA's GF100 (GeForce GTX 480, 2010), a 384-bit GDDR5
-#: bus at 3.7 Gb/s per pin (177.4 GB/s) behind six 64-bit controllers.
-ERA_MEMORY = {"mem_gbs": 177.4, "mem_channels": 6}
-
-UNIT_COUNTS = (1, 2, 4, 8, 16)
-L2_SIZES_KB = (0, 1024, 4096)  # 0: no L2
-
-#: The formats study's structures: the binary trees with 32 B and 16 B B-KD nodes, the node and
-#: child BVHs, the 4-wide and the compressed 8-wide BVH (in table order).
-FORMAT_ACCELS = ("bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh")
-
-#: The vertex layout every study but the formats one uses (BuildParams' default): a run with it
-#: keeps the label and key it had before runs named their vertex layout.
-DEFAULT_VERTEX_LAYOUT = "copies"
-
-
-@dataclasses.dataclass(frozen=True)
-class Run:
-    """One configuration of a study on one scene: a structure, a shader model, the
-    EngineConfig fields it sets (name, value pairs) and the structure's vertex layout."""
-
-    scene: str
-    accel: str
-    shader: str
-    options: tuple = ()
-    vertex_layout: str = DEFAULT_VERTEX_LAYOUT
-
-    @property
-    def build_params(self):
-        """The BuildParams of the run's structure (the builders' defaults but the vertex layout)."""
-        from rtecl.accel import BuildParams
-
-        return BuildParams(vertex_layout=self.vertex_layout)
-
-    @property
-    def config(self):
-        from rtecl.engine import EngineConfig
-
-        return EngineConfig(**dict(self.options))
-
-    @property
-    def label(self) -> str:
-        """The run's name in tables and plots."""
-        o = dict(self.options)
-        words = [self.accel]
-        if self.vertex_layout != DEFAULT_VERTEX_LAYOUT:  # so that other studies' labels stay as they were
-            words.append(f"{self.vertex_layout} vertices")
-        words.append(self.shader)
-        if "units" in o:
-            words.append(f"{o['units']} unit{'s' if o['units'] > 1 else ''}")
-        if o.get("l2"):
-            words.append(f"L2 {o.get('l2_kb', 1024) // 1024} MB" if "l2_kb" in o else "L2 on")
-        else:
-            words.append("L2 off")
-        words.append(f"treelets {'on' if o.get('treelets') else 'off'}")
-        if o.get("treelets") and "scheduler" in o:
-            words.append(o["scheduler"])
-        if o.get("mem_gbs"):
-            words.append(f"{o['mem_gbs']:g} GB/s")
-        if o.get("trav_planes_per_cycle"):
-            words.append(f"area-aware {o['trav_planes_per_cycle']}")
-        return " ".join(words)
-
-
-def design_runs(scene: str) -> list[Run]:
-    """The design's 16 runs of one scene, in table order."""
-    out = [Run(scene, "bkd", sh, (("l2", l2), ("treelets", tl))) for tl in (False, True)
-           for sh in ("continuation", "tail") for l2 in (False, True)]
-    out += [Run(scene, accel, "tail", (("l2", l2), ("treelets", True), ("trav_planes_per_cycle", planes)))
-            for accel in ("nbvh", "cbvh") for planes in (0, AREA_AWARE) for l2 in (False, True)]
-    return out
-
-
-def unit_runs(scene: str) -> list[Run]:
-    """The units study's 120 runs of one scene."""
-    from rtecl.host.scheduler import SCHEDULERS
-
-    out = []
-    for memory in ({}, ERA_MEMORY):
-        for l2_kb in L2_SIZES_KB:
-            l2 = (("l2", True), ("l2_kb", l2_kb)) if l2_kb else (("l2", False),)
-            for treelets, scheduler in [(False, "lazy")] + [(True, s) for s in SCHEDULERS]:
-                for n in UNIT_COUNTS:
-                    out.append(Run(scene, "bkd", "tail", (("units", n), *l2, ("treelets", treelets),
-                                                          ("scheduler", scheduler), *memory.items())))
-    return out
-
-
-def formats_runs(scene: str) -> list[Run]:
-    """The formats study's 48 runs of one scene, in table order: per structure and vertex
-    layout, treelets off and on, L2 off and on."""
-    from rtecl.accel.params import VERTEX_LAYOUTS
-
-    return [Run(scene, accel, "tail", (("l2", l2), ("treelets", tl)), vertex_layout=layout)
-            for accel in FORMAT_ACCELS for layout in VERTEX_LAYOUTS for tl in (False, True) for l2 in (False, True)]
-
-
-STUDIES = {"design": design_runs, "units": unit_runs, "formats": formats_runs}
 
 
 def run_inputs(run: Run, scene_hash: str, camera, ao, build_params, config: dict) -> dict:
@@ -448,15 +325,14 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
 def _writers(study: str):
     """(write_tables(records, path), write_plots(records, folder)) of ``study``'s report."""
     if study == "units":
-        from rtecl.units_report import write_unit_plots, write_unit_tables
+        from rtecl.study.units import write_unit_plots, write_unit_tables
 
         return write_unit_tables, write_unit_plots
     if study == "formats":
-        from rtecl.formats_report import write_format_plots, write_format_tables
+        from rtecl.study.formats import write_format_plots, write_format_tables
 
         return write_format_tables, write_format_plots
-    from rtecl.plots import write_plots
-    from rtecl.tables import write_tables
+    from rtecl.study.design import write_plots, write_tables
 
     return write_tables, write_plots
 
