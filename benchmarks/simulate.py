@@ -36,9 +36,9 @@ from rtecl.catalog import find_scene_file, load_scene
 from rtecl.study.claims import CONFIGS, check
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
-from rtecl.engine import machine as M
+from rtecl.engine import launches as M
 from rtecl.engine.frame import machine_counters
-from rtecl.engine.split import host_cores
+from rtecl.engine.limits import host_cores
 from rtecl.host.ao import AOParams
 from rtecl.study.published import CONFERENCE
 
@@ -179,7 +179,7 @@ def speed(names, rts, width, spp, repeat, study_time):
               f"exit {done.returncode}" + ("" if done.returncode == 0 else f": {done.stderr.strip().splitlines()[-1]}"))
 
 
-#: Bands of the split runs (rtecl.engine.split) and the figures compared with the exact run's:
+#: Bands of the split runs (rtecl.engine.bands) and the figures compared with the exact run's:
 #: hit rates in points, the rest in per cent.
 SPLIT_PARTS = (2, 4)
 SPLIT_POINTS = ("l1_hit_nodes", "l1_hit_vertices", "l2_hit_nodes", "l2_hit_vertices")

@@ -12,10 +12,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from rtecl.engine.records import SpawnWord
 from rtecl.errors import InputError
-
 from rtecl.host.sampling import cosine_hemisphere, hemisphere_basis, keyed_uniform, lift, pixel_keys, uniform
+from rtecl.queues import SpawnWord
 from rtecl.scene import Scene
 
 

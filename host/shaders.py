@@ -14,7 +14,7 @@ import os
 import numpy as np
 
 from rtecl import layouts as L
-from rtecl.engine import records as R
+from rtecl import queues as Q
 from rtecl.errors import RteclError
 from rtecl.host.ao import AOParams, ao_image, ao_sample_rays, pixel_sample_rays, surface_frames
 from rtecl.scene import Scene
@@ -23,18 +23,18 @@ from rtecl.scene import Scene
 def queue_records(rays: np.ndarray, ids: np.ndarray, any_hit: bool, spawn=0) -> np.ndarray:
     """QUEUE_RAY records of float32 (N, 8) rays with their ids; ``spawn``: SpawnWords (per ray
     or one for all), the rays the shader stores when a result comes back."""
-    rec = np.zeros(len(ids), R.QUEUE_RAY)
+    rec = np.zeros(len(ids), Q.QUEUE_RAY)
     rec["ray"] = np.ascontiguousarray(rays, np.float32).view(L.RAY).reshape(-1)
     rec["id"] = ids
-    rec["flags"] = R.QUEUE_RAY_ANY_HIT if any_hit else 0
+    rec["flags"] = Q.QUEUE_RAY_ANY_HIT if any_hit else 0
     rec["spawn"] = spawn
     return rec
 
 
 def record_rays(records: np.ndarray) -> np.ndarray:
     """The rays of QUEUE_RAY ``records`` as a float32 (N, 8) view, to write in place."""
-    return np.ndarray((len(records), 8), np.float32, buffer=records, offset=R.QUEUE_RAY.fields["ray"][1],
-                      strides=(R.QUEUE_RAY.itemsize, 4))
+    return np.ndarray((len(records), 8), np.float32, buffer=records, offset=Q.QUEUE_RAY.fields["ray"][1],
+                      strides=(Q.QUEUE_RAY.itemsize, 4))
 
 
 #: Pixels below which ``sample_records`` makes its rays in one thread.
@@ -54,7 +54,7 @@ def sample_records(shader, origin, normal, pixels: np.ndarray, chunk: int = 1024
     interpreter in its loops; each part writes its own records): the primary hits of a frame's
     first launches come faster than one core makes their rays, while the engine waits."""
     spp = shader.params.spp
-    records = np.empty(len(pixels) * spp, R.QUEUE_RAY)
+    records = np.empty(len(pixels) * spp, Q.QUEUE_RAY)
     rays = record_rays(records)
     spawn = np.broadcast_to(np.asarray(shader._ao_spawn(np.arange(spp)), np.uint32), (spp,))
     sample_ids = shader.n_pixels + np.arange(spp, dtype=np.int64)
@@ -66,7 +66,7 @@ def sample_records(shader, origin, normal, pixels: np.ndarray, chunk: int = 1024
                               out=rays[c * spp:e * spp])
             block = records[c * spp:e * spp].reshape(e - c, spp)
             block["id"] = pixels[c:e, None].astype(np.int64) * spp + sample_ids
-            block["flags"] = R.QUEUE_RAY_ANY_HIT
+            block["flags"] = Q.QUEUE_RAY_ANY_HIT
             block["spawn"] = spawn
             block["pad"] = 0
             block["cycle"] = 0
@@ -153,7 +153,7 @@ class AOShader:
                 raise RteclError(f"ray {p}: the engine's hit (t={self.t[p]}, prim={self.prim[p]}) differs "
                                  f"from the functional kernel's (t={self.ahead_t[p]}, prim={self.ahead_prim[p]}) "
                                  f"that its AO rays were prepared from")
-            return np.zeros(0, R.QUEUE_RAY), np.zeros(0, np.int64)
+            return np.zeros(0, Q.QUEUE_RAY), np.zeros(0, np.int64)
         hit_first = self.prim[pix] >= 0
         hit_pix = pix[hit_first]
         if len(hit_pix):
@@ -190,7 +190,7 @@ class TailShader(AOShader):
     def __init__(self, scene, primary, params):
         super().__init__(scene, primary, params)
         # What a result makes the shader store: a primary hit its AO rays, an AO ray nothing.
-        self.spawn_primary, self.spawn_ao = R.SpawnWord.make(params.spp, 0), R.SpawnWord.make(0, 0)
+        self.spawn_primary, self.spawn_ao = Q.SpawnWord.make(params.spp, 0), Q.SpawnWord.make(0, 0)
 
     def _unfinished(self, pixels):
         # Pixels whose primary result the shader has not seen: the rest spawned all they do.
@@ -218,8 +218,8 @@ class ContinuationShader(AOShader):
         # A primary hit emits in_flight samples; a returning AO ray its pixel's next if one is
         # left: with one in flight, sample k's return emits sample k + 1 (none after the last);
         # with more, which returns emit depends on their order: one at most.
-        self.spawn_primary = R.SpawnWord.make(self.in_flight, 0)
-        self.spawn_ao = R.SpawnWord.make(1, 1, bound=True) if self.in_flight > 1 else None
+        self.spawn_primary = Q.SpawnWord.make(self.in_flight, 0)
+        self.spawn_ao = Q.SpawnWord.make(1, 1, bound=True) if self.in_flight > 1 else None
 
     @property
     def can_prepare(self) -> bool:
@@ -241,7 +241,7 @@ class ContinuationShader(AOShader):
         if self.spawn_ao is not None:
             return self.spawn_ao
         more = (samples + 1 < self.params.spp).astype(np.int64)
-        return R.SpawnWord.make(more, more)
+        return Q.SpawnWord.make(more, more)
 
     def _spawn(self, hit_pixels, hit_pos, ao_owner, ao_pos, cycle):
         first = np.repeat(hit_pixels, self.in_flight)

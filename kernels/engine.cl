@@ -234,7 +234,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global EngineState *state_buffer, __global UnitState *unit_regs,
                          __global MemoryChannel *channels, __global ulong *counters,
                          __global ulong *latency_histogram,
-                         __global uint2 *trace, __global uint *trace_count, const uint trace_cap,
+                         __global uint2 *event_log, __global uint *event_count, const uint event_cap,
                          __global const uint *treelet_start, __global TreeletQueue *queues,
                          __global ulong *tournament, __global TreeletRay *pool,
                          __global TreeletEntry *pool_stack, __global QueueChunk *chunks,
@@ -242,7 +242,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global ulong *thread_trees, __global const uint *spawn_first,
                          __global const QueueRay *prepared, const ulong max_cycle)
 {
-    const Machine mach = {image, l2, channels, counters, unit_regs, trace, trace_count, trace_cap,
+    const Machine mach = {image, l2, channels, counters, unit_regs, event_log, event_count, event_cap,
                           ring, ring_loaded_at, results, treelet_start, queues, tournament, pool, pool_stack,
                           chunks, spawn_first, prepared};
     const Machine *machine = &mach;

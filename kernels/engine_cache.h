@@ -44,7 +44,7 @@ ALWAYS_INLINE ulong l2_request(const Machine *machine, const Unit *unit, uint co
 {
     __local ulong *cnt = unit->counters;
     cnt[counter_base]++;
-    record(machine, TRACE_L2, addr);
+    record_event(machine, EVENT_L2, addr);
     CacheOutcome out;
     __global CacheWay *way = cache_find(machine->l2, L2_SETS, L2_WAYS, addr >> L2_SHIFT, now, &out);
     if (out == CACHE_HIT) { cnt[counter_base + 1]++; return now + L2_LAT; }
@@ -62,7 +62,7 @@ ALWAYS_INLINE ulong l1_request(const Machine *machine, const Unit *unit, L1Cache
     __local ulong *cnt = unit->counters;
     const uint base = which == L1_VERTEX ? C_L1_VERTEX_ACCESS : C_L1_NODE_ACCESS;
     cnt[base]++;
-    record(machine, which == L1_VERTEX ? TRACE_L1_VERTEX : TRACE_L1_NODE, addr);
+    record_event(machine, which == L1_VERTEX ? EVENT_L1_VERTEX : EVENT_L1_NODE, addr);
     CacheOutcome out;
     __global CacheWay *way = which == L1_VERTEX
         ? cache_find(unit->l1_vertex, L1V_SETS, L1V_WAYS, addr >> L1V_SHIFT, now, &out)

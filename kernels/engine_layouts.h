@@ -1,6 +1,6 @@
 /* Records of the cycle-level engine, mirrored by rtecl/engine/records.py field for field and
  * checked by tests/test_layouts.py. Engine threads carry 4 rays (SPEC §1.1). The enumerations
- * shared with the host (ENGINE_STOP_*, THREAD_*, LANE_*, TRACE_*) come from records.py as
+ * shared with the host (ENGINE_STOP_*, THREAD_*, LANE_*, EVENT_*) come from records.py as
  * build-time macros. */
 #ifndef RTECL_ENGINE_LAYOUTS_H
 #define RTECL_ENGINE_LAYOUTS_H

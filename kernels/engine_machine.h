@@ -21,9 +21,9 @@ typedef struct {
     __global MemoryChannel *channels;
     __global ulong *shared_counters;  /* counters of no unit: stores into the input queue */
     __global UnitState *unit_regs;    /* every unit's registers (schedulers look at the others') */
-    __global uint2 *trace;
-    __global uint *trace_count;
-    uint trace_cap;
+    __global uint2 *event_log;
+    __global uint *event_count;
+    uint event_cap;
     /* The input queue: ring slots and, per slot, the cycle its last ray was loaded. */
     __global QueueRay *ring;
     __global ulong *ring_loaded_at;
@@ -59,12 +59,12 @@ typedef struct {
 
 #define COUNT(unit, name) ((unit)->counters[C_##name])
 
-/* With TRACE=1, the first trace_cap events as (kind, value) pairs: a TRACE_* kind. */
-ALWAYS_INLINE void record(const Machine *machine, uint kind, uint value)
+/* With EVENTS=1, the first event_cap events as (kind, value) pairs: an EVENT_* kind. */
+ALWAYS_INLINE void record_event(const Machine *machine, uint kind, uint value)
 {
-#if TRACE
-    uint k = *machine->trace_count;
-    if (k < machine->trace_cap) { machine->trace[k] = (uint2)(kind, value); *machine->trace_count = k + 1; }
+#if EVENTS
+    uint k = *machine->event_count;
+    if (k < machine->event_cap) { machine->event_log[k] = (uint2)(kind, value); *machine->event_count = k + 1; }
 #endif
 }
 

@@ -85,16 +85,16 @@ ALWAYS_INLINE uint schedule(const Machine *machine, __local EngineState *state, 
     if (chosen == SCHEDULE_NONE) return SCHEDULE_NONE;
     if (chosen != active) {
         const uint size = queue_size_with(machine, chosen, root);
-#if TRACE
+#if EVENTS
         if (state->n_treelets <= 64u)  /* the sizes the decision saw, for the host reference */
             for (uint t = 0; t < state->n_treelets; ++t)
-                record(machine, TRACE_QUEUE_SIZE, queue_size_with(machine, t, root));
+                record_event(machine, EVENT_QUEUE_SIZE, queue_size_with(machine, t, root));
 #endif
         COUNT(unit, QUEUE_SWITCHES)++;
         COUNT(unit, SWITCH_QUEUE_SUM) += size;
-        record(machine, TRACE_SWITCH_UNIT, unit->index);
-        record(machine, TRACE_SWITCH, chosen);
-        record(machine, TRACE_SWITCH_SIZE, size);
+        record_event(machine, EVENT_SWITCH_UNIT, unit->index);
+        record_event(machine, EVENT_SWITCH, chosen);
+        record_event(machine, EVENT_SWITCH_SIZE, size);
     }
 #if SCHEDULER == 0
     state->active = chosen;

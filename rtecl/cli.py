@@ -16,9 +16,9 @@ import numpy as np
 
 from rtecl.accel import ACCELS, STRUCTURES, two_level_name
 from rtecl.accel.params import VERTEX_LAYOUTS
-from rtecl.engine.records import SpawnWord
 from rtecl.errors import InputError, RteclError
 from rtecl.outputs import check_output, check_output_folder, write_output, write_text
+from rtecl.queues import SpawnWord
 
 #: Every structure, flat and two-level (a 2 suffix: bkd2 is the two-level B-KD tree).
 ACCEL_NAMES = tuple(ACCELS)
@@ -385,7 +385,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
               help="APPROXIMATE for more than 1: cut the frame into this many bands of pixels, each "
                    "simulated by an engine of its own, as many at once as the host has cores, and "
                    "merge their figures as if one engine had run them one after another from cold "
-                   "caches (rtecl.engine.split; the image and the rays stay exact). 1 is the exact model.")
+                   "caches (rtecl.engine.bands; the image and the rays stay exact). 1 is the exact model.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Write the record (figures, raw counters, config) as JSON.")
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
@@ -406,8 +406,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
     from rtecl.engine import EngineConfig, simulate as run
-    from rtecl.engine.frame import check_frame
-    from rtecl.engine.machine import check_units_fit
+    from rtecl.engine.limits import check_frame
     from rtecl.engine.report import format_column
     from rtecl.host.ao import AOParams
     from rtecl.imagefile import check_image_path, write_image
@@ -431,7 +430,6 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
         mem_row_miss=mem_row_miss, io_cycles_per_thread=io_cycles_per_thread,
     )
     rt = runtime(device)
-    check_units_fit(cfg, rt)
     sc = load_scene(scene_name)
     cam = camera_for(sc)
     cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
@@ -521,8 +519,6 @@ def main(argv=None):
     """Entry point: run the CLI. Errors in the input are one line and exit status 2, and so is an
     OpenCL error at run time (naming the device and the step); anything else is a bug in rtecl:
     one line saying so and exit status 3 (the traceback with RTECL_DEBUG=1)."""
-    import pyopencl as cl
-
     from rtecl.errors import InternalError
 
     debug = os.environ.get("RTECL_DEBUG", "0") not in ("", "0")
@@ -538,21 +534,20 @@ def main(argv=None):
     except RteclError as e:
         click.echo(f"rtecl: error: {e}", err=True)
         sys.exit(e.exit_code)
-    except cl.Error as e:
-        if debug:
-            raise
-        from rtecl.device import ACTIVE
-
-        where = ", ".join(dict.fromkeys(rt.label for rt in ACTIVE)) or "the OpenCL runtime"
-        what = " ".join(str(e).split())
-        click.echo(f"rtecl: error: OpenCL error on {where} in {_opencl_step(e.__traceback__)}: {what}", err=True)
-        sys.exit(2)
     except OSError as e:
         click.echo(f"rtecl: error: {e.filename or ''}: {e.strerror or e}", err=True)
         sys.exit(2)
-    except Exception as e:  # noqa: BLE001 - anything else is a bug, reported as one
+    except Exception as e:  # noqa: BLE001 - an OpenCL error at run time, else a bug
         if debug:
             raise
+        cl = sys.modules.get("pyopencl")  # imported by whatever used a device; --help needs none
+        if cl is not None and isinstance(e, cl.Error):
+            from rtecl.device import ACTIVE
+
+            where = ", ".join(dict.fromkeys(rt.label for rt in ACTIVE)) or "the OpenCL runtime"
+            what = " ".join(str(e).split())
+            click.echo(f"rtecl: error: OpenCL error on {where} in {_opencl_step(e.__traceback__)}: {what}", err=True)
+            sys.exit(2)
         kind = "internal consistency check failed" if isinstance(e, InternalError) else type(e).__name__
         msg = " ".join(str(e).split())
         click.echo(f"rtecl: internal error (a bug in rtecl, please report it): {kind}: {msg} "

@@ -24,6 +24,7 @@ import numpy as np
 F4 = "<f4"
 U4 = "<u4"
 I4 = "<i4"
+U8 = "<u8"
 U1 = "u1"
 
 #: Alignment of each record section inside an image: one L2 line, so no record of one section

@@ -235,7 +235,7 @@ def test_a_kernel_that_cannot_be_created_is_one_line(rt):
 # --- errors at run time ----------------------------------------------------------------------------
 
 def test_an_opencl_error_during_a_run_is_one_line_naming_device_and_step(capsys, monkeypatch):
-    from rtecl.engine.machine import Engine
+    from rtecl.engine.engine import Engine
 
     def killed(self, *a, **k):
         raise cl.RuntimeError(cl._cl._ErrorRecord(msg="clFinish failed: OUT_OF_RESOURCES", code=-5, routine="clFinish"))

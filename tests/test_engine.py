@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 
 from rtecl import layouts as L
+from rtecl import queues as Q
 from rtecl.engine import records as R
 from rtecl.accel import BuildParams, build
 from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine.frame import ConservationError, machine_counters, run_frame
 from rtecl.engine.lru_reference import replay
-from rtecl.engine import machine as M
-from rtecl.engine.machine import Engine, EngineStackOverflow
+from rtecl.engine import launches as M
+from rtecl.engine.engine import Engine
+from rtecl.engine.launches import EngineStackOverflow
 from rtecl.host.ao import AOParams
 from rtecl.host.shaders import SHADERS, queue_records
 from rtecl.procedural import BUILTIN_SCENES
@@ -35,9 +37,9 @@ class RayList:
 
     def __init__(self, rays, any_hit):
         self.records = queue_records(rays, np.arange(len(rays), dtype=np.uint32), any_hit=False)
-        self.records["flags"] = np.where(any_hit, R.QUEUE_RAY_ANY_HIT, 0)
+        self.records["flags"] = np.where(any_hit, Q.QUEUE_RAY_ANY_HIT, 0)
         self.n_pixels = self.id_count = len(rays)
-        self.results = np.empty(len(rays), R.RESULT)
+        self.results = np.empty(len(rays), Q.RESULT)
 
     def begin(self, pixels):
         return self.records[pixels]
@@ -117,10 +119,10 @@ def test_caches_match_plain_lru_on_recorded_traces(rt, kw):
     sc = BUILTIN_SCENES["room"](0.02)
     img = build(sc, "bkd")
     cfg = EngineConfig(**kw)
-    eng = Engine(img, rt, cfg, trace_capacity=1 << 21)
+    eng = Engine(img, rt, cfg, event_capacity=1 << 21)
     rays = random_rays(sc, 2000, 2, tmax=2.0)
     _, frame = engine_trace(eng, rays, False)
-    trace = eng.trace()
+    trace = eng.events()
     c = frame.counters
     assert len(trace) == c["l1_node_access"] + c["l1_vertex_access"] + c["l2_node_access"] + c["l2_vertex_access"]
     assert len(trace) < (1 << 21)
@@ -205,9 +207,9 @@ def test_workload_that_fits_in_l1_misses_each_line_once(rt):
     sc = BUILTIN_SCENES["tiny"]()
     img = build(sc, "bkd")
     assert img.nbytes < 16 * 1024
-    eng = Engine(img, rt, trace_capacity=1 << 21)
+    eng = Engine(img, rt, event_capacity=1 << 21)
     _, f = engine_trace(eng, random_rays(sc, 20000, 3), False)
-    trace, c = eng.trace(), f.counters
+    trace, c = eng.events(), f.counters
     assert len(trace) < 1 << 21
     for cache_id, name in ((0, "l1_node"), (1, "l1_vertex")):
         addresses = trace[trace[:, 0] == cache_id, 1]
@@ -394,7 +396,7 @@ def test_continuation_in_flight_is_reported_as_given(rt):
 
 def _results(ids, hit_prim=None, t=None):
     """RESULT records of rays ``ids``: misses, or hits of ``hit_prim`` at ``t``."""
-    res = np.zeros(len(ids), R.RESULT)
+    res = np.zeros(len(ids), Q.RESULT)
     res["id"] = ids
     res["hit"]["t"] = np.inf if t is None else t
     res["hit"]["prim"] = -1 if hit_prim is None else hit_prim
@@ -512,13 +514,13 @@ def test_spawn_words_come_back_with_results_and_the_host_owes_what_the_engine_co
     sc = BUILTIN_SCENES["room"](0.02)
     rays = random_rays(sc, 256, 11)  # 64 threads of 4: every ray loaded before any result
     eng = Engine(build(sc, "bkd"), rt, EngineConfig())
-    words = np.where(np.arange(len(rays)) % 3 == 0, R.SpawnWord.make(5, 2, bound=True), R.SpawnWord.make(3, 1))
+    words = np.where(np.arange(len(rays)) % 3 == 0, Q.SpawnWord.make(5, 2, bound=True), Q.SpawnWord.make(3, 1))
     eng.submit(queue_records(rays, np.arange(len(rays), dtype=np.uint32), any_hit=False, spawn=words))
     eng.start(10**9)
     with pytest.raises(InternalError, match="already running"):
         eng.start(10)
     with pytest.raises(InternalError, match="launch is running"):
-        eng.shaded(np.zeros(0, R.RESULT))
+        eng.shaded(np.zeros(0, Q.RESULT))
     results, stop = eng.finish()
     # The first thread to retire is idle while its results' rays are coming: the engine stops.
     assert stop == R.EngineStop.SHADE and len(results) >= 4
@@ -528,7 +530,7 @@ def test_spawn_words_come_back_with_results_and_the_host_owes_what_the_engine_co
     assert bound.any() and (~bound).any()
     expect_exact = int(np.sum(np.where(hit, 3, 1)[~bound]))
     expect_bound = int(np.sum(np.where(hit, 5, 2)[bound]))
-    assert R.SpawnWord.owed(results) == (expect_exact, expect_bound)
+    assert Q.SpawnWord.owed(results) == (expect_exact, expect_bound)
     assert (int(eng.state[0]["spawn_exact"]), int(eng.state[0]["spawn_bound"])) == (expect_exact, expect_bound)
     eng.shaded(results)
     assert int(eng.state[0]["spawn_exact"]) == int(eng.state[0]["spawn_bound"]) == 0

@@ -1,4 +1,4 @@
-"""Shading ahead (rtecl.engine.ahead): the engine stores rays the shader prepared from the
+"""Shading ahead (rtecl.engine.shading_ahead): the engine stores rays the shader prepared from the
 functional primary hits, and every counter and the image stay those of a shader that makes each
 ray when its parent's result comes back."""
 
@@ -11,7 +11,7 @@ from rtecl.accel import build
 from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig
 from rtecl.engine.frame import machine_counters, run_frame
-from rtecl.engine.machine import Engine
+from rtecl.engine.engine import Engine
 from rtecl.errors import RteclError
 from rtecl.host.ao import AOParams, ao_sample_rays, pixel_sample_rays
 from rtecl.host.shaders import SHADERS, TailShader
@@ -130,7 +130,7 @@ def test_rays_are_prepared_only_for_batches_that_stop_often(rt):
     # A batch is shaded online until it has stopped STOPS_BEFORE_PREPARING times for shading:
     # tail shaders without treelets stop a few dozen times here, continuations with treelets
     # hundreds.
-    from rtecl.engine.ahead import STOPS_BEFORE_PREPARING
+    from rtecl.engine.shading_ahead import STOPS_BEFORE_PREPARING
 
     sc = BUILTIN_SCENES["room"](0.02)
     cam = dataclasses.replace(camera_for(sc), width=24, height=16)

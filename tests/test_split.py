@@ -1,4 +1,4 @@
-"""One frame in bands on several host cores (rtecl.engine.split): approximate figures, but the
+"""One frame in bands on several host cores (rtecl.engine.bands): approximate figures, but the
 image and the rays exact, every ray accounted for, and the same figures however many host
 threads run the bands."""
 
@@ -11,8 +11,9 @@ from rtecl.accel import build
 from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine.frame import machine_counters, run_frame
-from rtecl.engine.machine import Engine, EngineStackOverflow
-from rtecl.engine.split import cut_bands, run_split_frame
+from rtecl.engine.engine import Engine
+from rtecl.engine.launches import EngineStackOverflow
+from rtecl.engine.bands import cut_bands, run_split_frame
 from rtecl.errors import InputError
 from rtecl.host.ao import AOParams
 from rtecl.host.shaders import SHADERS

@@ -12,8 +12,8 @@ from rtecl.accel.treelets import partition
 from rtecl.engine import EngineConfig
 from rtecl.engine import records as R
 from rtecl.engine.frame import run_frame
-from rtecl.engine import machine
-from rtecl.engine.machine import Engine
+from rtecl.engine import memory
+from rtecl.engine.engine import Engine
 from rtecl.procedural import BUILTIN_SCENES
 from rtecl.scene import Scene
 from rtecl.trace import Tracer
@@ -34,10 +34,10 @@ def test_relaid_image_traces_identically(rt, accel):
 
 def _free_chunks(rt, eng):
     """The queue chunks on the free list, in its order."""
-    chunks = np.empty(eng.chunk_cap, R.QUEUE_CHUNK)
-    cl.enqueue_copy(rt.queue, chunks, eng.d_chunks)
+    chunks = np.empty(eng.pool.chunk_cap, R.QUEUE_CHUNK)
+    cl.enqueue_copy(rt.queue, chunks, eng.pool.d_chunks)
     out, c = [], int(eng.state[0]["chunk_free"])
-    while c != R.LIST_END and len(out) <= eng.chunk_cap:
+    while c != R.LIST_END and len(out) <= eng.pool.chunk_cap:
         out.append(c)
         c = int(chunks["next"][c])
     return out
@@ -50,7 +50,7 @@ def _queues_are_empty(rt, eng):
     # every chunk of the queues' order is free again, once each
     free = _free_chunks(rt, eng)
     return (not queues["size"].any() and int(s["queued"]) == 0 and int(s["pool_used"]) == 0 and eng.queued == 0
-            and sorted(free) == list(range(eng.chunk_cap)))
+            and sorted(free) == list(range(eng.pool.chunk_cap)))
 
 
 @pytest.mark.parametrize("accel", ["bkd", "bkd16", "nbvh", "cbvh", "bvh4", "cwbvh"])
@@ -76,7 +76,7 @@ def test_engine_hits_with_treelets_equal_hits_without(rt, accel, crossing, parti
                                   plain.results["hit"]["prim"][any_hit] >= 0)
     k = frame.counters
     assert k["queue_switches"] > 10 and k["treelet_rays_stored"] == k["treelet_rays_loaded"] > 0
-    assert eng.pool_cap > 64
+    assert eng.pool.cap > 64
     # Every ray is accounted for across all queues at the end of the frame, every record freed.
     assert _queues_are_empty(rt, eng) and k["rays_finished"] == len(rays)
 
@@ -106,12 +106,12 @@ def test_pool_grown_in_place_or_by_copy_hands_out_the_same_records(rt, monkeypat
     cfg = EngineConfig(treelets=True, treelet_kb=1, l2=True, units=2, mem_gbs=50.0)
     runs = []
     for reserve in (1 << 14, 16):  # room for every record at once; none to spare (copied at each growth)
-        monkeypatch.setattr(machine, "POOL_RESERVE", reserve)
+        monkeypatch.setattr(memory, "POOL_RESERVE", reserve)
         eng = Engine(img, rt, cfg, pool_capacity=16)
-        first = eng.d_pool
+        first = eng.pool.d_records
         frame = run_frame(eng, RayList(rays, np.zeros(len(rays), bool)))
-        assert eng.pool_cap > 16 and _queues_are_empty(rt, eng)
-        runs.append((frame.counters, eng.d_pool is first))
+        assert eng.pool.cap > 16 and _queues_are_empty(rt, eng)
+        runs.append((frame.counters, eng.pool.d_records is first))
     (room, kept), (copied, kept_copied) = runs
     assert not kept_copied and kept == bool(rt.device.type & cl.device_type.CPU)
     assert room == copied and room["mem_queue_cycles"] > 0
@@ -132,15 +132,15 @@ def test_switch_sequence_and_records_worked_out_by_hand(rt, crossing):
     # One node per treelet: treelet 0 the root, 1 the node above A and B, 2 above C and D.
     relaid, tl = partition(img, 32)
     cfg = EngineConfig(treelets=True, treelet_kb=1, treelet_crossing=crossing)
-    eng = Engine(relaid, rt, cfg, trace_capacity=4096, treelets=tl)
+    eng = Engine(relaid, rt, cfg, event_capacity=4096, treelets=tl)
     assert tl.count == 3
     xs = [0.25, 0.5, 3.5, 6.5, 6.6, 9.5, 9.6, 9.7]
     rays = np.array([[x, 0.25, 1, 0, 0, 0, -1, np.inf] for x in xs], np.float32)
     sh = RayList(rays, np.zeros(len(rays), bool))
     frame = run_frame(eng, sh)
     assert list(sh.results["hit"]["prim"]) == [0, 0, 1, 2, 2, 3, 3, 3]
-    trace = eng.trace()
-    switches = [tuple(int(v) for v in trace[i:i + 2, 1]) for i in np.flatnonzero(trace[:, 0] == R.TraceKind.SWITCH)]
+    trace = eng.events()
+    switches = [tuple(int(v) for v in trace[i:i + 2, 1]) for i in np.flatnonzero(trace[:, 0] == R.EventKind.SWITCH)]
     k = frame.counters
     if crossing == "stop":
         # Cycle 0: the 8 rays fill the root's queue: switch to it (8); thread 0 takes rays 0-3,

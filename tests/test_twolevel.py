@@ -9,7 +9,7 @@ import raygen
 from rtecl.accel import STRUCTURES, BuildParams, build, two_level_name
 from rtecl.engine import EngineConfig
 from rtecl.engine.frame import run_frame
-from rtecl.engine.machine import Engine
+from rtecl.engine.engine import Engine
 from rtecl.loaders import load_mesh_file
 from rtecl.procedural import BUILTIN_SCENES
 from rtecl.trace import Tracer

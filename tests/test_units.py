@@ -17,7 +17,8 @@ from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, counters, simulate
 from rtecl.engine import records as R
 from rtecl.engine.frame import run_frame
-from rtecl.engine.machine import LATENCY_BINS, Engine, MemoryMap
+from rtecl.engine.engine import Engine
+from rtecl.engine.memory import LATENCY_BINS, MemoryMap
 from rtecl.host.ao import AOParams
 from rtecl.host.scheduler import SCHEDULERS
 from rtecl.kernels import KERNEL_DIR
@@ -151,20 +152,20 @@ def test_every_switch_equals_the_host_scheduler(rt, scheduler, units, crossing):
     relaid, tl = partition(img, 1024, "greedy")
     assert 8 < tl.count <= 64
     cfg = EngineConfig(treelets=True, units=units, scheduler=scheduler, treelet_crossing=crossing)
-    eng = Engine(relaid, rt, cfg, trace_capacity=1 << 21, treelets=tl)
+    eng = Engine(relaid, rt, cfg, event_capacity=1 << 21, treelets=tl)
     lo, hi = sc.bounds
     rays = raygen.random_rays(4000, lo, hi, np.random.default_rng(5))
     run_frame(eng, RayList(rays, np.zeros(len(rays), bool)))
-    trace = eng.trace()
-    trace = trace[trace[:, 0] >= R.TraceKind.SWITCH]
+    trace = eng.events()
+    trace = trace[trace[:, 0] >= R.EventKind.SWITCH]
     rule = SCHEDULERS[scheduler]()
     actives, switches, i = [-1] * units, 0, 0
     while i < len(trace):
-        assert np.all(trace[i:i + tl.count, 0] == R.TraceKind.QUEUE_SIZE)
+        assert np.all(trace[i:i + tl.count, 0] == R.EventKind.QUEUE_SIZE)
         sizes = trace[i:i + tl.count, 1].astype(np.int64)
         i += tl.count
         kinds = list(trace[i:i + 3, 0])
-        assert kinds == [R.TraceKind.SWITCH_UNIT, R.TraceKind.SWITCH, R.TraceKind.SWITCH_SIZE]
+        assert kinds == [R.EventKind.SWITCH_UNIT, R.EventKind.SWITCH, R.EventKind.SWITCH_SIZE]
         unit, chosen, size = (int(v) for v in trace[i:i + 3, 1])
         view = [actives[unit]] * units if rule.shared else actives
         assert rule.choose(sizes, unit, view) == chosen and sizes[chosen] == size
@@ -187,7 +188,7 @@ def test_too_many_units_for_local_memory(rt):
     # Each unit's counters live in local memory while a launch runs (2 MiB on PoCL, tens of
     # kB on a GPU): more units than fit is refused by name, before anything is allocated.
     from rtecl.engine import counters
-    from rtecl.engine.machine import check_units_fit
+    from rtecl.engine.limits import check_units_fit
     from rtecl.errors import InputError
 
     units = rt.device.local_mem_size // (8 * len(counters.NAMES)) + 1

@@ -10,11 +10,12 @@ import time
 import numpy as np
 from tqdm import tqdm
 
+from rtecl import queues as Q
 from rtecl.engine import counters
 from rtecl.engine import records as R
-from rtecl.engine.ahead import ShadingAhead
+from rtecl.engine.engine import Engine
 from rtecl.engine.host_shading import HostShading, Spawned, needed
-from rtecl.engine.machine import Engine
+from rtecl.engine.shading_ahead import ShadingAhead
 from rtecl.errors import InputError, InternalError
 
 
@@ -35,35 +36,6 @@ def machine_counters(counts: dict) -> dict:
     return {k: v for k, v in counts.items() if not k.startswith(HOST_SIDE_PREFIXES)}
 
 
-def frame_host_bytes(pixels: int, spp: int, batch: int | None = None, parts: int = 1) -> int:
-    """A lower bound on the host memory of a simulated AO frame: the camera's rays (built in
-    float64, kept in float32: 96 B a pixel); per band simulated at once (``parts``,
-    rtecl.engine.split), the shader's primary hit and AO frame per pixel (64 B), the frame
-    loop's submit cycle and return count per ray id and the prepared rays' links (13 B); and
-    one batch's AO rays as queue records with their float32 rays and sample indices, once as
-    the shader makes them and once prepared ahead (with their ids)."""
-    ids = pixels * (1 + spp)
-    batch = min(batch or pixels, -(-pixels // parts))
-    return pixels * 96 + parts * (pixels * 64 + ids * 13) + batch * spp * (2 * R.QUEUE_RAY.itemsize + 32 + 16 + 4)
-
-
-def check_frame(width: int, height: int, spp: int, batch: int | None = None, parts: int = 1) -> None:
-    """Refuse, before any work, a frame whose ray ids do not fit a queue record's 32-bit id or
-    whose arrays do not fit the host's memory."""
-    from rtecl.engine.split import check_parts, host_cores
-    from rtecl.outputs import check_host_memory
-
-    pixels = width * height
-    check_parts(pixels, parts)
-    what = f"--width {width} --height {height} --spp {spp}" + (f" --parts {parts}" if parts > 1 else "")
-    ids, id_limit = pixels * (1 + spp), 1 << (8 * R.QUEUE_RAY["id"].itemsize)
-    if ids > id_limit:
-        raise InputError(f"{what}: {ids:,} rays, more than the {id_limit:,} a frame can number "
-                         f"(a queue record's id is {8 * R.QUEUE_RAY['id'].itemsize} bits)")
-    at_once = min(parts, host_cores())
-    check_host_memory(frame_host_bytes(pixels, spp, batch, at_once), f"{what}: a frame of {pixels:,} pixels")
-
-
 @dataclasses.dataclass
 class FrameResult:
     """What a frame produced: the image, the engine's raw counters, and host-side counts."""
@@ -75,7 +47,7 @@ class FrameResult:
     unit_counters: list[dict[str, int]]  # each unit's engine counters
     latency_histogram: np.ndarray  # fills per memory latency bin, all units
     channel_bytes: np.ndarray  # bytes each memory channel moved (where channels are modelled)
-    parts: list[dict] = dataclasses.field(default_factory=list)  # a split frame's bands (rtecl.engine.split)
+    parts: list[dict] = dataclasses.field(default_factory=list)  # a split frame's bands (rtecl.engine.bands)
 
 
 def most_rays(shader, pixels: int) -> int:
@@ -98,9 +70,9 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
     The results shade on a thread of their own while the engine runs on, handed over where the
     engine's stops say (rtecl.engine.host_shading), so no count depends on the host's speed.
     With ``ahead`` (where the shader ``can_prepare``), at a batch's ``ahead_after``-th stop for
-    shading (default: rtecl.engine.ahead.stops_before_preparing, by treelets or not) the
+    shading (default: rtecl.engine.shading_ahead.stops_before_preparing, by treelets or not) the
     shader makes the batch's rays still to come, from its primary hits as the
-    functional kernel finds them (rtecl.engine.ahead), and the engine stores each at its
+    functional kernel finds them (rtecl.engine.shading_ahead), and the engine stores each at its
     parent's result cycle itself: the same stores at the same cycles, without stopping for the
     host. Every id the shader submitted must come back exactly once. The counters are this
     frame's (the engine's caches stay warm across frames).
@@ -190,7 +162,7 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
                     prepared = start(stop)  # it needs nothing from them: it goes first
                     shading.put(results, False)
                     continue
-                owed = R.SpawnWord.owed(results)
+                owed = Q.SpawnWord.owed(results)
                 total = shading.owed + sum(owed)
                 # With rays prepared, results that leave the host rays to store are handed over
                 # at once where the input queue's ring has room for them: until then the engine

@@ -22,6 +22,7 @@ from typing import Callable
 
 import numpy as np
 
+from rtecl import queues as Q
 from rtecl.engine import records as R
 
 #: What shading one launch's results gives: (queue records, or the ids of rays the engine
@@ -52,7 +53,7 @@ class HostShading:
         """Shade ``results`` of a launch that had prepared rays or not on the worker, after
         those put before (``owed``: their ``SpawnWord.owed``, if the caller has it)."""
         if len(results):
-            owed = R.SpawnWord.owed(results) if owed is None else owed
+            owed = Q.SpawnWord.owed(results) if owed is None else owed
             self._jobs.append((results, owed, self._worker.submit(self._shade, results, prepared)))
             self.owed += sum(owed)
 

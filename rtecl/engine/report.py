@@ -121,7 +121,7 @@ def latency_percentile(histogram: np.ndarray, q: float) -> float | None:
     """The q-th percentile (0-100) of the memory latency from its histogram: the upper edge of
     the bin holding it (exact in the 1-cycle bins below 8192 cycles, within 1/64 of an octave
     above)."""
-    from rtecl.engine.machine import latency_bin_edges
+    from rtecl.engine.memory import latency_bin_edges
 
     total = int(histogram.sum())
     if not total:

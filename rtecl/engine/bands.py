@@ -24,7 +24,6 @@ deterministic as the exact one.
 from __future__ import annotations
 
 import concurrent.futures
-import os
 import sys
 import time
 
@@ -33,9 +32,9 @@ from tqdm import tqdm
 
 from rtecl.engine import counters
 from rtecl.engine.config import EngineConfig
+from rtecl.engine.engine import Engine
 from rtecl.engine.frame import ConservationError, FrameResult, most_rays, run_frame
-from rtecl.engine.machine import Engine
-from rtecl.errors import InputError
+from rtecl.engine.limits import check_parts, host_cores
 from rtecl.host.ao import ao_sample_rays, surface_frames
 from rtecl.trace import Tracer
 
@@ -63,15 +62,6 @@ def pixel_costs(tracer: Tracer, shader, stride: int = COST_STRIDE) -> np.ndarray
     return np.repeat(cost, stride)[:n]
 
 
-def check_parts(pixels: int, parts: int, align: int = EngineConfig.PACKET) -> int:
-    """Refuse more bands than a frame of ``pixels`` has packets; the most it can have."""
-    most = -(-pixels // align)
-    if not 1 <= parts <= most:
-        raise InputError(f"--parts {parts}: expected 1 to {most:,} (a band is at least one packet of "
-                         f"{align} of the frame's {pixels:,} pixels)")
-    return most
-
-
 def cut_bands(costs: np.ndarray, parts: int, align: int = EngineConfig.PACKET) -> list[np.ndarray]:
     """``parts`` runs of consecutive pixels, none empty, whose summed ``costs`` are as near
     equal as cuts at multiples of ``align`` allow. Cuts fall between the packets the whole
@@ -87,11 +77,6 @@ def cut_bands(costs: np.ndarray, parts: int, align: int = EngineConfig.PACKET) -
         edges.append(min(max(int(round(cut / align)) * align, edges[-1] + align), (most - (parts - k)) * align))
     edges.append(n)
     return [np.arange(edges[k], edges[k + 1]) for k in range(parts)]
-
-
-def host_cores() -> int:
-    """The host cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def host_threads(rt, parts: int) -> int:

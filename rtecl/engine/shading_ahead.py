@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from rtecl import queues as Q
 from rtecl.engine import records as R
-from rtecl.engine.machine import Engine
+from rtecl.engine.engine import Engine
 from rtecl.errors import RteclError
 from rtecl.trace import Tracer
 
@@ -49,7 +50,7 @@ class ShadingAhead:
         self.engine, self.shader = engine, shader
         self.after_stops = max(1, stops_before_preparing(engine) if after_stops is None else after_stops)
         self.tracer = None  # made when first needed: most frames need none
-        self.records = np.zeros(0, R.QUEUE_RAY)
+        self.records = np.zeros(0, Q.QUEUE_RAY)
         self.ids = np.zeros(0, np.uint32)  # the records' ids
         self.pixels = np.zeros(0, np.int64)
         self.stops = 0
@@ -87,12 +88,12 @@ class ShadingAhead:
         the engine stores most, and their records would only be counted."""
         ids = results["id"].astype(np.int64)
         first = self.engine.spawn_first[ids]
-        n = R.SpawnWord.spawned(results)
+        n = Q.SpawnWord.spawned(results)
         missing = (first == R.LIST_END) & (n > 0)
         if np.any(missing):
             raise RteclError(f"ray {int(ids[missing][0])}: its result spawns rays that were not prepared")
         total = int(n.sum())
         idx = np.repeat(first.astype(np.int64), n) + np.arange(total) - np.repeat(np.cumsum(n) - n, n)
-        by_engine = np.repeat((results["spawn"] & R.SpawnWord.STORED) != 0, n)
+        by_engine = np.repeat((results["spawn"] & Q.SpawnWord.STORED) != 0, n)
         at = np.repeat(results["cycle"].astype(np.int64), n)
         return (self.ids[idx[by_engine]], at[by_engine]), (self.records[idx[~by_engine]], at[~by_engine])

@@ -1,0 +1,85 @@
+"""One frame of ambient occlusion simulated on the engine: the record ``rtecl simulate`` prints and
+writes as JSON, the image, and the frame's raw result."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rtecl.accel import accel_name
+from rtecl.engine.config import EngineConfig
+from rtecl.engine.engine import Engine
+from rtecl.engine.frame import FrameResult, run_frame
+from rtecl.engine.report import channel_figures, figures, latency_percentile, units_detail
+from rtecl.errors import InputError
+
+
+#: How the host's shader makes its rays (``simulate``); the figures are the same either way.
+SHADING = ("ahead", "online")
+
+
+@dataclasses.dataclass
+class SimulationRun:
+    """A simulated frame: the JSON record, the image (H, W) and the frame's raw result."""
+
+    record: dict
+    image: np.ndarray
+    frame: FrameResult
+
+
+def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "tail",
+             in_flight: int = 1, batch: int | None = None, progress: bool = False,
+             shading: str = "ahead", parts: int = 1) -> SimulationRun:
+    """One AO frame of ``scene`` (structure ``image``) on the engine with ``config``; ``shading``
+    "ahead" lets the shader prepare its rays where it can (rtecl.engine.shading_ahead), "online" has it
+    make each when its parent's result comes back (the same figures). ``parts`` > 1 cuts the
+    frame into that many bands simulated apart on the host's cores, whose figures are
+    approximate (rtecl.engine.bands); 1 is the exact model."""
+    if shading not in SHADING:
+        raise InputError(f"shading={shading!r}: expected one of {', '.join(SHADING)}")
+    if isinstance(parts, bool) or not isinstance(parts, int) or parts < 1:
+        raise InputError(f"parts={parts!r}: expected a whole number of bands, at least 1")
+    from rtecl.engine.bands import run_split_frame
+    from rtecl.host.shaders import SHADERS
+
+    kwargs = {"in_flight": in_flight} if shader == "continuation" else {}
+    rays = camera.rays()
+
+    def make_shader():
+        return SHADERS[shader](scene, rays, ao, **kwargs)
+
+    if parts == 1:
+        sh = make_shader()
+        engine = Engine(image, rt, config)
+        frame = run_frame(engine, sh, batch=batch, progress=progress, ahead=shading == "ahead")
+    else:
+        frame, engine, sh = run_split_frame(image, rt, config, make_shader, parts, batch=batch,
+                                            progress=progress, ahead=shading == "ahead")
+    rec = {
+        "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
+        "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
+        "height": camera.height, "spp": ao.spp, "seed": ao.seed, "device": rt.name,
+        "provenance": rt.provenance(),
+    }
+    if engine.treelets is not None:
+        rec["treelet_summary"] = engine.treelets.summary()
+        rec["defer_onchip_bytes"] = engine.defer_onchip_bytes
+    rec["record_bytes"] = engine.counted_sizes()
+    rec.update(figures(frame.counters, frame.cycles, config, frame.host_s, rec["record_bytes"]))
+    rec["mem_latency_p99"] = latency_percentile(frame.latency_histogram, 99)
+    rec.update(channel_figures(frame.channel_bytes, frame.cycles, config))
+    if rec["mem_latency_mean"] is not None:
+        rec["mem_latency_text"] = f"{rec['mem_latency_mean']:,.0f} / {rec['mem_latency_p99']:,.0f}"
+    rec["units_detail"] = units_detail(frame.unit_counters, frame.cycles)
+    rec["in_flight"] = sh.in_flight if shader == "continuation" else None
+    rec["shading"] = "ahead" if shading == "ahead" and sh.can_prepare else "online"
+    rec["batch"] = batch
+    # Approximate figures are marked where every reader of the record finds them.
+    rec["parts"] = parts
+    rec["approximate"] = parts > 1
+    if parts > 1:
+        rec["parts_detail"] = frame.parts
+    rec["counters"] = frame.counters
+    rec["config"] = config.as_dict()
+    return SimulationRun(rec, frame.image.reshape(camera.height, camera.width), frame)
