@@ -249,7 +249,7 @@ def test_an_opencl_error_during_a_run_is_one_line_naming_device_and_step(capsys,
 
 
 def test_an_internal_error_is_a_bug_with_status_3_and_a_traceback_on_request(capsys, monkeypatch):
-    import rtecl.engine as E
+    import rtecl.engine.simulation as E
 
     def broken(*a, **k):
         raise InternalError("treelet pool: 3 free records found, but 4 less 0 in use should be free")
