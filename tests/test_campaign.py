@@ -153,7 +153,7 @@ def test_key_holds_every_input():
 
 def test_model_version_follows_the_model_sources(tmp_path, monkeypatch):
     names = [n for n, _ in versioning._sources()]
-    for name in ("kernels/engine.cl", "kernels/engine_cache.h", "rtecl/engine/machine.py", "host/shaders.py",
+    for name in ("kernels/engine.cl", "kernels/engine_cache.h", "rtecl/engine/engine.py", "host/shaders.py",
                  "rtecl/accel/bkd.py"):
         assert name in names
     for name in ("rtecl/cli.py", "rtecl/study/design.py", "rtecl/study/campaign.py"):
