@@ -34,6 +34,7 @@ from rtecl.accel.treelets import PARTITIONS, partition
 from rtecl.camera import camera_for
 from rtecl.catalog import find_scene_file, load_scene
 from rtecl.study.claims import CONFIGS, check
+from rtecl.study.design import ROWS as DESIGN_ROWS, row_label
 from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine import launches as M
@@ -42,34 +43,25 @@ from rtecl.engine.limits import host_cores
 from rtecl.host.ao import AOParams
 from rtecl.study.published import CONFERENCE
 
-ROWS = [
-    ("L1 hit vertices %", "l1_hit_vertices", "{:.1f}"), ("L1 hit nodes %", "l1_hit_nodes", "{:.1f}"),
-    ("L1 bw vertices GB/s", "l1_bw_vertices_gbs", "{:.1f}"), ("L1 bw nodes GB/s", "l1_bw_nodes_gbs", "{:.1f}"),
-    ("L2 hit vertices %", "l2_hit_vertices", "{:.1f}"), ("L2 hit nodes %", "l2_hit_nodes", "{:.1f}"),
-    ("L2 bw vertices GB/s", "l2_bw_vertices_gbs", "{:.1f}"), ("L2 bw nodes GB/s", "l2_bw_nodes_gbs", "{:.1f}"),
-    ("ray GB/frame", "ray_gb_per_frame", "{:.2f}"), ("fills/s+ray GB/frame", "mem_bw_published_reading", "{:.1f}"),
-    ("ray GB/s", "ray_bw_gbs", "{:.1f}"), ("fill GB/s", "fill_bw_gbs", "{:.2f}"),
-    ("memory GB/s", "mem_bw_gbs", "{:.1f}"), ("latency Mcycles", "latency_cycles", "{:.2f}"),
-    ("rays in flight", "rays_in_flight_mean", "{:.0f}"), ("queue switches", "queue_switches", "{:.0f}"),
-    ("avg. queue size", "avg_queue_size", "{:.0f}"), ("crossings per ray", "crossings_per_ray", "{:.2f}"),
-    ("throughput Mrays/s", "throughput_mrays", "{:.1f}"),
-    ("trav unit busy %", "trav_utilisation", "{:.1f}"), ("geom unit busy %", "geom_utilisation", "{:.1f}"),
-    ("host s", "host_s", "{:.1f}"), ("sim krays/host s", "sim_rays_per_host_s", "{:.0f}"),
-]
-SCALE = {"latency_cycles": 1e-6, "trav_utilisation": 100, "geom_utilisation": 100, "sim_rays_per_host_s": 1e-3}
+#: SPEC §6's rows (rtecl.study.design), then the units' business and the simulator's own speed:
+#: (record key, format, scale, unit shown scaled, note).
+ROWS = DESIGN_ROWS + (
+    ("trav_utilisation", "{:.1f}", 100, "%", None), ("geom_utilisation", "{:.1f}", 100, "%", None),
+    ("host_s", "{:.1f}", 1, None, None), ("sim_rays_per_host_s", "{:.0f}", 1e-3, "k", None),
+)
 
 #: Input queue capacities of the latency sweep (the default is 2**18).
 CAPACITIES = (1 << 14, 1 << 16, 1 << 18, 1 << 20)
 
 
-def cell(rec, key, fmt, published=None):
+def cell(rec, key, fmt, scale, published=None):
     v = rec.get(key)
     if v is None:
         return "-"
-    s = fmt.format(v * SCALE.get(key, 1))
+    s = fmt.format(v * scale)
     if published and key in published:
-        p = published[key] * SCALE.get(key, 1)
-        d = v * SCALE.get(key, 1) - p
+        p = published[key] * scale
+        d = v * scale - p
         s += f" / {fmt.format(p)} ({d:+.0f})" if abs(d) >= 1000 else f" / {fmt.format(p)} ({d:+.1f})"
     return s
 
@@ -78,10 +70,10 @@ def table(name, recs, published):
     heads = [f"{sh} L2 {'on' if l2 else 'off'}" for sh, l2 in CONFIGS]
     width = 30 if published else 20
     print(f"\n{name}" + ("  (ours / published (difference))" if published else ""))
-    print(f"{'':22}" + "".join(f"{h:>{width}}" for h in heads))
-    for label, key, fmt in ROWS:
-        cells = [cell(r, key, fmt, published.get(c) if published else None) for c, r in zip(CONFIGS, recs)]
-        print(f"{label:22}" + "".join(f"{x:>{width}}" for x in cells))
+    print(f"{'':44}" + "".join(f"{h:>{width}}" for h in heads))
+    for key, fmt, scale, unit, note in ROWS:
+        cells = [cell(r, key, fmt, scale, published.get(c) if published else None) for c, r in zip(CONFIGS, recs)]
+        print(f"{row_label(key, unit, note)[:44]:44}" + "".join(f"{x:>{width}}" for x in cells))
 
 
 def partitions(img, budget):

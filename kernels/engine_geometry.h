@@ -8,7 +8,8 @@
  * more cycles to issue the dependent fetch. */
 #ifndef RTECL_ENGINE_GEOMETRY_H
 #define RTECL_ENGINE_GEOMETRY_H
-#include "engine_traversal.h"
+#include "engine_cache.h"
+#include "engine_crossing.h"
 
 /* Three 16 B requests through the L1 vertex cache (vertices or an instance's matrix rows); the
  * cycle all three are there. */
@@ -19,7 +20,7 @@ ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, const u
         const ulong r = l1_request(machine, unit, L1_VERTEX, addr[k], now);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
-    COUNT(unit, L1_VERTEX_BYTES) += 48;
+    COUNT(unit, L1_VERTEX_BYTES) += 3u * (uint)sizeof(Vertex);  /* a vertex and a matrix row are 16 B alike */
     return ready;
 }
 

@@ -5,7 +5,7 @@
 #ifndef RTECL_ENGINE_LAYOUTS_H
 #define RTECL_ENGINE_LAYOUTS_H
 #ifndef PACKET
-#define PACKET 4
+#error "PACKET (rays per engine thread) comes from rtecl/engine/records.py (Engine._defines)"
 #endif
 #if PACKET != 4
 #error "engine records are laid out for threads of 4 rays"

@@ -5,7 +5,6 @@
  * rtecl/engine/counters.py; the enumerations from rtecl/engine/records.py. */
 #ifndef RTECL_ENGINE_MACHINE_H
 #define RTECL_ENGINE_MACHINE_H
-#define PACKET 4
 #define STACK_SPACE __global
 #include "engine_layouts.h"
 #include "accel.h"
@@ -13,6 +12,12 @@
 
 #define NEVER ((ulong)-1)
 #define NO_SLOT 0xFFFFFFFFu
+
+/* Why a pass could not complete: the launch stops with ENGINE_STOP_*. */
+#define PASS_OK 0u
+#define PASS_STACK_OVERFLOW ENGINE_STOP_OVERFLOW
+#define PASS_RAY_STACK_OVERFLOW ENGINE_STOP_RAY_STACK
+#define PASS_POOL_FULL ENGINE_STOP_POOL
 
 /* What the units share. */
 typedef struct {

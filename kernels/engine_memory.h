@@ -14,14 +14,16 @@
 
 ALWAYS_INLINE ulong fp_to_cycle(ulong fp) { return (fp + ((1ul << FP_SHIFT) - 1ul)) >> FP_SHIFT; }
 
-/* The latency histogram: 1-cycle bins below LINEAR_BINS, then 64 bins per octave. */
-#define LINEAR_BINS 8192u
+/* The latency histogram (rtecl/engine/memory.py latency_bin_edges): 1-cycle bins below
+ * 2^LATENCY_LINEAR_SHIFT cycles, then 2^LATENCY_OCTAVE_SHIFT bins per octave. */
+#define LINEAR_BINS (1u << LATENCY_LINEAR_SHIFT)
+#define OCTAVE_BINS (1u << LATENCY_OCTAVE_SHIFT)
 ALWAYS_INLINE uint latency_bin(ulong cycles)
 {
     if (cycles < LINEAR_BINS) return (uint)cycles;
-    const uint octave = 63u - (uint)clz(cycles);  /* 13 or more */
-    const uint sub = (uint)(cycles >> (octave - 6u)) & 63u;
-    return LINEAR_BINS + (octave - 13u) * 64u + sub;
+    const uint octave = 63u - (uint)clz(cycles);  /* LATENCY_LINEAR_SHIFT or more */
+    const uint sub = (uint)(cycles >> (octave - LATENCY_OCTAVE_SHIFT)) & (OCTAVE_BINS - 1u);
+    return LINEAR_BINS + (octave - LATENCY_LINEAR_SHIFT) * OCTAVE_BINS + sub;
 }
 
 #define MEM_CHANNEL_MODEL (MEM_FP_PER_BYTE || MEM_ROW_BYTES)

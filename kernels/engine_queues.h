@@ -12,13 +12,14 @@
 #ifndef RTECL_ENGINE_QUEUES_H
 #define RTECL_ENGINE_QUEUES_H
 #include "engine_memory.h"
+#include "engine_tournament.h"
 
 ALWAYS_INLINE uint input_queue_size(const __local EngineState *state)
 {
     return (uint)(state->ring_stored - state->ring_head);
 }
 
-/* Byte addresses of the queues' records, for the memory channels (rtecl/engine/machine.py
+/* Byte addresses of the queues' records, for the memory channels (rtecl/engine/memory.py
  * MemoryMap: the image, then the ring, the results, the pool's records and their stacks). */
 ALWAYS_INLINE uint ring_addr(const __local EngineState *state, ulong k)
 {
@@ -95,30 +96,21 @@ ALWAYS_INLINE int host_store_due(const __local EngineState *state)
 }
 
 #if TREELETS
-/* The lazy scheduler's tournament: leaf t holds size << 32 | ~t, so the root is the largest
- * queue, ties to the lowest treelet (host/scheduler.py LazyScheduler is the reference). */
-ALWAYS_INLINE void tournament_set(const Machine *machine, uint t, uint size)
+/* The scheduler's tournament (engine_tournament.h) over the treelet queues: leaf t holds
+ * ~size << 32 | t, so the least key is the largest queue, ties to the lowest treelet
+ * (host/scheduler.py LazyScheduler is the reference). */
+ALWAYS_INLINE void queue_tournament_set(const Machine *machine, uint t, uint size)
 {
-    __global ulong *node = machine->tournament;
-    uint i = TOURNAMENT_LEAVES + t;
-    node[i] = ((ulong)size << 32) | (ulong)(0xFFFFFFFFu - t);
-    for (i >>= 1; i >= 1u; i >>= 1) {
-        const ulong m = MAX(node[2 * i], node[2 * i + 1]);
-        if (node[i] == m) break;  /* so are the maxima above it: most changes stop low */
-        node[i] = m;
-    }
+    tournament_set(machine->tournament, TOURNAMENT_LEVELS, t, ((ulong)(0xFFFFFFFFu - size) << 32) | (ulong)t, 1);
 }
 
-ALWAYS_INLINE uint tournament_treelet(ulong key) { return 0xFFFFFFFFu - (uint)key; }
-ALWAYS_INLINE uint tournament_size(ulong key) { return (uint)(key >> 32); }
+ALWAYS_INLINE uint queue_key_treelet(ulong key) { return (uint)key; }
+ALWAYS_INLINE uint queue_key_size(ulong key) { return 0xFFFFFFFFu - (uint)(key >> 32); }
 
 /* The largest queue but the root treelet's (its leaf is the first). */
-ALWAYS_INLINE ulong tournament_max_but_root(const Machine *machine)
+ALWAYS_INLINE ulong largest_queue_but_root(const Machine *machine)
 {
-    __global const ulong *node = machine->tournament;
-    ulong best = 0ul;
-    for (uint i = TOURNAMENT_LEAVES; i > 1u; i >>= 1) best = MAX(best, node[i ^ 1u]);
-    return best;
+    return tournament_least_but_first(machine->tournament, TOURNAMENT_LEVELS);
 }
 
 /* Rays waiting for treelet t: its queue, and for the root the input queue too. */
@@ -129,7 +121,7 @@ ALWAYS_INLINE uint treelet_queue_size(const Machine *machine, const __local Engi
 
 ALWAYS_INLINE void treelet_queue_changed(const Machine *machine, const __local EngineState *state, uint t)
 {
-    tournament_set(machine, t, treelet_queue_size(machine, state, t));
+    queue_tournament_set(machine, t, treelet_queue_size(machine, state, t));
 }
 
 /* The treelet holding node index `node`: a binary search of the treelets' first nodes. */
@@ -167,7 +159,7 @@ ALWAYS_INLINE __global TreeletEntry *record_stack(const Machine *machine, uint s
 
 /* The pool hands out the records released since it last grew, the last released first, then
  * the records it has never used (pool_fresh up to pool_cap, in order), then those it had left
- * when it last grew (pool_rest, linked; rtecl/engine/machine.py Engine._grow_pool). */
+ * when it last grew (pool_rest, linked; rtecl/engine/memory.py TreeletPool.grow). */
 ALWAYS_INLINE uint pool_alloc(const Machine *machine, __local EngineState *state)
 {
     uint slot;
@@ -194,7 +186,7 @@ ALWAYS_INLINE void pool_release(const Machine *machine, __local EngineState *sta
 /* A queue keeps its records' slots in order in a list of chunks (QueueChunk), this simulator's
  * own layout; its head and tail are positions, chunk << 4 | index (index < CHUNK_SLOTS while
  * the queue holds a record there). The host sizes the chunks so that they cannot run out:
- * a queue of n records spans fewer than n / CHUNK_SLOTS + 2 (rtecl/engine/machine.py). */
+ * a queue of n records spans fewer than n / CHUNK_SLOTS + 2 (rtecl/engine/memory.py). */
 #define CHUNK_OF(pos) ((pos) >> 4)
 #define CHUNK_INDEX(pos) ((pos) & 15u)
 
@@ -292,5 +284,16 @@ ALWAYS_INLINE ulong record_transfer(const Machine *machine, uint slot, uint j0, 
     return done;
 }
 #endif
+
+/* No ray waits in any queue the IO unit can load from. */
+ALWAYS_INLINE int no_rays(const Machine *machine, const __local EngineState *state)
+{
+#if TREELETS
+    return queue_key_size(machine->tournament[TOURNAMENT_ROOT]) == 0u;
+#else
+    return input_queue_size(state) == 0u;
+#endif
+}
+
 
 #endif

@@ -25,8 +25,8 @@
  * at least as large as the largest other (`other`; ties to the lowest treelet), else that one. */
 ALWAYS_INLINE uint lazy_choice(uint root, ulong other)
 {
-    if (root == 0u && tournament_size(other) == 0u) return SCHEDULE_NONE;
-    return root >= tournament_size(other) ? 0u : tournament_treelet(other);
+    if (root == 0u && queue_key_size(other) == 0u) return SCHEDULE_NONE;
+    return root >= queue_key_size(other) ? 0u : queue_key_treelet(other);
 }
 
 ALWAYS_INLINE uint queue_size_with(const Machine *machine, uint t, uint root)
@@ -45,21 +45,21 @@ ALWAYS_INLINE uint pick(const Machine *machine, const __local EngineState *state
     for (uint u = 0; u < UNITS; ++u) {
         const uint t = machine->unit_regs[u].active;
         if (u == unit->index || t == LIST_END) continue;
-        if (t == 0u) root_taken = 1u; else { taken[n_taken++] = t; tournament_set(machine, t, 0u); }
+        if (t == 0u) root_taken = 1u; else { taken[n_taken++] = t; queue_tournament_set(machine, t, 0u); }
     }
-    const uint free_choice = lazy_choice(root_taken ? 0u : root, tournament_max_but_root(machine));
+    const uint free_choice = lazy_choice(root_taken ? 0u : root, largest_queue_but_root(machine));
     for (uint i = 0; i < n_taken; ++i) treelet_queue_changed(machine, state, taken[i]);
     if (free_choice != SCHEDULE_NONE) return free_choice;
 #elif SCHEDULER == 2
-    const ulong other = tournament_max_but_root(machine);
+    const ulong other = largest_queue_but_root(machine);
     if (active != LIST_END) {
         const uint mine = queue_size_with(machine, active, root);
-        if (mine && mine >= MAX(root, tournament_size(other))) return active;
+        if (mine && mine >= MAX(root, queue_key_size(other))) return active;
     }
 #elif SCHEDULER != 0
 #error "SCHEDULER must be 0 (lazy), 1 (lazy-per-unit) or 2 (largest)"
 #endif
-    return lazy_choice(root, tournament_max_but_root(machine));
+    return lazy_choice(root, largest_queue_but_root(machine));
 }
 
 ALWAYS_INLINE uint schedule(const Machine *machine, __local EngineState *state, const Unit *unit)

@@ -5,13 +5,7 @@
 #ifndef RTECL_ENGINE_TRAVERSAL_H
 #define RTECL_ENGINE_TRAVERSAL_H
 #include "engine_cache.h"
-#include "engine_io.h"
-
-/* Why a pass could not complete: the launch stops with ENGINE_STOP_*. */
-#define PASS_OK 0u
-#define PASS_STACK_OVERFLOW ENGINE_STOP_OVERFLOW
-#define PASS_RAY_STACK_OVERFLOW ENGINE_STOP_RAY_STACK
-#define PASS_POOL_FULL ENGINE_STOP_POOL
+#include "engine_crossing.h"
 
 /* Fetch a node through the L1 node cache, every line it spans; the cycle all are there. */
 ALWAYS_INLINE ulong fetch_node(const Machine *machine, const Unit *unit, uint ref, ulong now)

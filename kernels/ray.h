@@ -92,12 +92,7 @@ ALWAYS_INLINE float far_to_hit(float far, float t)
     return MIN(far, grow_far(t));
 }
 
-/* Clip [*near, *far] by an axis-aligned box. */
-ALWAYS_INLINE void box_clip(RAY_PRE_SPACE const RayPre *p, const float lo[3], const float hi[3], float *near, float *far)
-{
-    for (int a = 0; a < 3; ++a) slab_clip(p, a, lo[a], hi[a], near, far);
-}
-
+/* Clip [*near, *far] by an axis-aligned box in global memory. */
 ALWAYS_INLINE void box_clip_g(RAY_PRE_SPACE const RayPre *p, __global const float *lo, __global const float *hi,
                        float *near, float *far)
 {

@@ -16,9 +16,13 @@ import numpy as np
 
 from rtecl.accel import ACCELS, STRUCTURES, two_level_name
 from rtecl.accel.params import VERTEX_LAYOUTS
+from rtecl.config_options import FiniteFloat, config_overrides, engine_options
+from rtecl.engine.host_shading import SHADING
 from rtecl.errors import InputError, RteclError
 from rtecl.outputs import check_output, check_output_folder, write_output, write_text
+from rtecl.host.shaders import SHADERS
 from rtecl.queues import SpawnWord
+from rtecl.study.runs import STUDIES
 
 #: Every structure, flat and two-level (a 2 suffix: bkd2 is the two-level B-KD tree).
 ACCEL_NAMES = tuple(ACCELS)
@@ -28,21 +32,6 @@ ACCEL_NAMES = tuple(ACCELS)
 MAX_JOBS_PER_CORE = 4
 
 MAX_SPP = SpawnWord.MAX  # AOParams.MAX_SPP: a ray's spawn count is packed in 15 bits
-
-
-class FiniteFloat(click.FloatRange):
-    """A float range that also refuses NaN and infinities (click's FloatRange lets NaN through:
-    every comparison with it is false)."""
-
-    name = "finite float"
-
-    def convert(self, value, param, ctx):
-        import math
-
-        rv = click.FLOAT.convert(value, param, ctx)
-        if not math.isfinite(rv):
-            self.fail(f"{value!r} is not a finite number", param, ctx)
-        return super().convert(rv, param, ctx)
 
 
 def device_option(f):
@@ -165,8 +154,8 @@ def scene():
                    "where the scene has shared meshes).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Also write the report as JSON.")
-@click.option("--treelet-kb", type=click.IntRange(1), default=32, show_default=True,
-              help="Treelet budget for the treelet report (the engine's default: the L1 node cache).")
+@click.option("--treelet-kb", type=click.IntRange(1), default=None,
+              help="Treelet budget for the treelet report (default: the engine's, EngineConfig.treelet_bytes).")
 @click.option("--treelet-charge", type=FiniteFloat(min=0), default=None,
               help="Charge per treelet of the cost cut (default: EngineConfig.treelet_charge).")
 @build_options
@@ -187,6 +176,7 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_s
     _check_cache_dir(cache_dir)
     rt = runtime(device)
     charge = EngineConfig().treelet_charge if treelet_charge is None else treelet_charge
+    treelet_kb = treelet_kb or EngineConfig().treelet_bytes // 1024
     sc = load_scene(name)
     lo, hi = sc.bounds
     report = {
@@ -333,7 +323,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 
 @cli.command()
 @ao_frame_options
-@click.option("--shader", type=click.Choice(("tail", "continuation")), default="tail", show_default=True,
+@click.option("--shader", type=click.Choice(tuple(SHADERS)), default="tail", show_default=True,
               help="Shader model: tail recursion or continuations (SPEC §4).")
 @click.option("--in-flight", type=click.IntRange(1), default=1, show_default=True,
               help="Continuations: AO rays a pixel has in flight at once.")
@@ -341,43 +331,8 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
               help="Pixels per batch (bounds memory; default: the whole frame).")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="TOML file of engine parameters (rtecl.engine.config.EngineConfig fields).")
-@click.option("--l2/--no-l2", default=None, help="With or without the shared L2 (default: off).")
-@click.option("--l1-kb", type=int, default=None, help="Size of each L1 cache (node and vertex) in kB.")
-@click.option("--l1-ways", type=int, default=None, help="Ways of each L1 cache.")
-@click.option("--l1-line", type=int, default=None, help="Line size of each L1 cache in bytes.")
-@click.option("--l2-kb", type=int, default=None, help="L2 size in kB.")
-@click.option("--threads", type=int, default=None, help="Threads of 4 rays in flight.")
-@click.option("--mem-latency", type=int, default=None, help="Main memory latency in cycles.")
-@click.option("--l2-latency", type=int, default=None, help="L2 latency in cycles.")
-@click.option("--clock-ghz", type=FiniteFloat(min=0, min_open=True), default=None, help="Clock that converts cycles into seconds.")
-@click.option("--launch-cycles", type=int, default=None,
-              help="Cycles per kernel launch; 0 (the default): 2,000,000 on a CPU, 200,000 on a GPU.")
-@click.option("--stack-spill/--no-stack-spill", default=None, help="Spill stack overflow to memory.")
-@click.option("--treelets/--no-treelets", default=None, help="Treelets with one queue each and the lazy scheduler.")
-@click.option("--treelet-kb", type=int, default=None, help="Treelet budget in kB (default: the L1 node cache size).")
-@click.option("--treelet-partition", type=click.Choice(("cost", "greedy", "merged")), default=None,
-              help="How the tree is cut into treelets (default: cost, Aila and Karras's cut).")
-@click.option("--treelet-charge", type=FiniteFloat(min=0), default=None,
-              help="Cost cut: charge per treelet in root surface areas (default: 0.01).")
-@click.option("--treelet-crossing", type=click.Choice(("stop", "defer")), default=None,
-              help="At a treelet boundary a ray stops (default) or defers the subtree.")
-@click.option("--queue-capacity", type=int, default=None,
-              help="Rays the input queue holds; the shader's stores wait when it is full.")
-@click.option("--trav-planes-per-cycle", type=int, default=None,
-              help="Area-aware node cost: plane tests per cycle (default 0: one cycle per node test).")
-@click.option("--units", type=click.IntRange(1), default=None, help="Ray traversal engines in one clock (default 1).")
-@click.option("--scheduler", type=click.Choice(("lazy", "lazy-per-unit", "largest")), default=None,
-              help="Treelet scheduler (default: lazy, the design's).")
-@click.option("--mem-channels", type=click.IntRange(1), default=None, help="Main memory channels (default 1).")
-@click.option("--mem-gbs", type=FiniteFloat(min=0, min_open=True), default=None,
-              help="Peak main-memory bandwidth in GB/s, all channels (default: unlimited).")
-@click.option("--mem-row-bytes", type=click.IntRange(1), default=None,
-              help="Open-row model: bytes per row (default: off).")
-@click.option("--mem-row-hit", type=click.IntRange(0), default=None, help="Open-row model: row hit cycles.")
-@click.option("--mem-row-miss", type=click.IntRange(0), default=None, help="Open-row model: row miss cycles.")
-@click.option("--io-cycles-per-thread", type=click.IntRange(1), default=None,
-              help="Cycles between two thread loads of an IO unit (default 1).")
-@click.option("--shading", type=click.Choice(("ahead", "online")), default="ahead", show_default=True,
+@engine_options
+@click.option("--shading", type=click.Choice(SHADING), default="ahead", show_default=True,
               help="The shader makes its rays ahead from the functional primary hits where it can, "
                    "or as each result comes back (the same figures; ahead the engine does not stop "
                    "for the host).")
@@ -390,15 +345,14 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
               help="Write the record (figures, raw counters, config) as JSON.")
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
               help="Write the AO image (.png or .exr).")
+@click.option("--stats", "stats_path", type=click.Path(dir_okay=False), default=None,
+              help="Write every raw counter as text, one a line: name, value, unit, description.")
 @build_options
 @format_options
 @device_option
 def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, batch, config_path,
-             l2, l1_kb, l1_ways, l1_line, l2_kb, threads, mem_latency, l2_latency, clock_ghz, launch_cycles,
-             stack_spill, treelets, treelet_kb, treelet_partition, treelet_charge, treelet_crossing,
-             queue_capacity, trav_planes_per_cycle, units, scheduler, mem_channels, mem_gbs, mem_row_bytes,
-             mem_row_hit, mem_row_miss, io_cycles_per_thread, shading, parts, json_path, image_path, bins,
-             leaf_size, cache_dir, two_level, vertex_layout, device):
+             shading, parts, json_path, image_path, stats_path, bins, leaf_size, cache_dir, two_level,
+             vertex_layout, device, **engine):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
     import dataclasses
 
@@ -411,24 +365,14 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     from rtecl.host.ao import AOParams
     from rtecl.imagefile import check_image_path, write_image
 
-    for path, option in ((json_path, "--json"), (image_path, "--image")):
+    for path, option in ((json_path, "--json"), (image_path, "--image"), (stats_path, "--stats")):
         if path:
             check_output(path, option)
     if image_path:
         check_image_path(image_path, "--image")
     _check_cache_dir(cache_dir)
     cfg = EngineConfig.from_toml(config_path) if config_path else EngineConfig()
-    cfg = cfg.replace(
-        l2=l2, l1_node_kb=l1_kb, l1_vertex_kb=l1_kb, l1_node_ways=l1_ways, l1_vertex_ways=l1_ways,
-        l1_node_line=l1_line, l1_vertex_line=l1_line, l2_kb=l2_kb, threads=threads,
-        mem_latency=mem_latency, l2_latency=l2_latency, clock_ghz=clock_ghz,
-        launch_cycles=launch_cycles, stack_spill=stack_spill, treelets=treelets, treelet_kb=treelet_kb,
-        treelet_partition=treelet_partition, treelet_charge=treelet_charge,
-        treelet_crossing=treelet_crossing, queue_capacity=queue_capacity,
-        trav_planes_per_cycle=trav_planes_per_cycle, units=units, scheduler=scheduler,
-        mem_channels=mem_channels, mem_gbs=mem_gbs, mem_row_bytes=mem_row_bytes, mem_row_hit=mem_row_hit,
-        mem_row_miss=mem_row_miss, io_cycles_per_thread=io_cycles_per_thread,
-    )
+    cfg = cfg.replace(**config_overrides(engine))
     rt = runtime(device)
     sc = load_scene(scene_name)
     cam = camera_for(sc)
@@ -453,10 +397,14 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
         write_text(json_path, "--json", json.dumps(rec, indent=2))
     if image_path:
         write_output(image_path, "--image", lambda p: write_image(p, result.image))
+    if stats_path:
+        from rtecl.engine.counters import dump
+
+        write_text(stats_path, "--stats", dump(rec["counters"]) + "\n")
 
 
 @cli.command()
-@click.option("--study", type=click.Choice(("design", "units", "formats")), default="design", show_default=True,
+@click.option("--study", type=click.Choice(tuple(STUDIES)), default="design", show_default=True,
               help="design: SPEC §6's study; units: several units and finite memory bandwidth (SPEC §7); "
                    "formats: every node format with copied and indexed vertices (bytes per ray, hit rates, "
                    "traffic, throughput).")

@@ -1,4 +1,4 @@
-"""Builds split over forked processes (``rtecl.accel.sah``, ``RTECL_BUILD_PROCESSES``) give the
+"""Builds split over forked processes (``rtecl.accel.sah_parts``, ``RTECL_BUILD_PROCESSES``) give the
 very trees and image bytes of a build in one process."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtecl.accel import ACCELS, STRUCTURES, BuildParams, forked, sah
+from rtecl.accel import ACCELS, STRUCTURES, BuildParams, forked, sah, sah_parts
 from rtecl.errors import InputError
 from rtecl.procedural import BUILTIN_SCENES
 
@@ -50,7 +50,7 @@ def test_images_equal_for_any_process_count(forest, fork_any_size, monkeypatch):
     for name in ACCELS:
         images = []
         for processes in ("1", "2"):
-            monkeypatch.setenv(sah.PROCESSES_ENV, processes)
+            monkeypatch.setenv(sah_parts.PROCESSES_ENV, processes)
             images.append(ACCELS[name](forest, params))
         assert np.array_equal(images[0].to_bytes(), images[1].to_bytes()), name
     assert set(STRUCTURES) < set(ACCELS)  # the two-level variants were built too
@@ -93,14 +93,14 @@ def test_without_a_fork_to_spare_the_caller_grows_every_part(forest, fork_any_si
 
 
 def test_process_count_default_and_documented(monkeypatch):
-    monkeypatch.delenv(sah.PROCESSES_ENV, raising=False)
+    monkeypatch.delenv(sah_parts.PROCESSES_ENV, raising=False)
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    assert sah.build_processes() == (2 if cpus >= 2 else 1)
-    monkeypatch.setenv(sah.PROCESSES_ENV, "3")
-    assert sah.build_processes() == 3
+    assert sah_parts.build_processes() == (2 if cpus >= 2 else 1)
+    monkeypatch.setenv(sah_parts.PROCESSES_ENV, "3")
+    assert sah_parts.build_processes() == 3
     for bad in ("0", "two"):
-        monkeypatch.setenv(sah.PROCESSES_ENV, bad)
-        with pytest.raises(InputError, match=sah.PROCESSES_ENV):
-            sah.build_processes()
+        monkeypatch.setenv(sah_parts.PROCESSES_ENV, bad)
+        with pytest.raises(InputError, match=sah_parts.PROCESSES_ENV):
+            sah_parts.build_processes()
     readme = README.read_text()
-    assert sah.PROCESSES_ENV in readme and "default 2" in readme
+    assert sah_parts.PROCESSES_ENV in readme and "default 2" in readme

@@ -307,8 +307,7 @@ def test_simulate_units_and_memory(capsys, tmp_path):
 
 @pytest.mark.parametrize("args, needles", [
     (["--units", "0"], ["--units", "0 is not in the range x>=1"]),
-    (["--mem-gbs", "0"], ["--mem-gbs", "x>0"]),
-    (["--mem-gbs", "-3"], ["--mem-gbs", "x>0"]),
+    (["--mem-gbs", "-3"], ["--mem-gbs", "x>=0"]),  # 0 is the default: unlimited bandwidth
     (["--scheduler", "busiest"], ["--scheduler", "'lazy', 'lazy-per-unit', 'largest'"]),
     (["--mem-channels", "0"], ["--mem-channels", "x>=1"]),
 ])

@@ -13,6 +13,7 @@ from rtecl.engine import records as R
 from rtecl.accel import BuildParams, build
 from rtecl.camera import camera_for
 from rtecl.engine import EngineConfig, simulate
+from rtecl.engine.config import CPU_LAUNCH, GPU_LAUNCH
 from rtecl.engine.frame import ConservationError, machine_counters, run_frame
 from rtecl.engine.lru_reference import replay
 from rtecl.engine import launches as M
@@ -336,7 +337,7 @@ def test_only_finite_bandwidth_stops_for_stores(rt):
 
 def test_launch_length_by_device(rt):
     img = build(BUILTIN_SCENES["tiny"](), "bkd")
-    assert Engine(img, rt).launch_cycles == (M.CPU_LAUNCH if rt.is_cpu else M.GPU_LAUNCH)
+    assert Engine(img, rt).launch_cycles == (CPU_LAUNCH if rt.is_cpu else GPU_LAUNCH)
     assert Engine(img, rt, EngineConfig(launch_cycles=5_000)).launch_cycles == 5_000
 
 

@@ -106,7 +106,8 @@ def _record(scene, accel, layout, l2, tl, k):
     throughput k + 1 (k numbers the record)."""
     rec = {"scene": scene, "accel": accel, "vertex_layout": layout, "l2": l2, "treelets": tl, "triangles": 1000,
            "width": 32, "height": 32, "spp": 2, "device": "hand", "rays": 100, "fill_bytes": 250 * k,
-           "counters": {"rays_finished": 100, "l1_node_bytes": 100 * (100 * k + 10), "l1_vertex_bytes": 100 * (7 * k + 1)},
+           "counters": {"rays_finished": 100, "l1_node_bytes": 100 * (100 * k + 10), "l1_vertex_bytes": 100 * (7 * k + 1),
+                        "mem_line_bytes": 200 * k, "stack_spill_bytes": 50 * k},
            "l1_hit_nodes": 50.0 + k / 10, "l1_hit_vertices": 40.0, "l2_hit_nodes": 90.0 if l2 else None,
            "l2_hit_vertices": 80.0 if l2 else None, "mem_bw_gbs": 3.0, "fill_bw_gbs": 1.0, "throughput_mrays": k + 1.0}
     if layout == "copies" and k % 2:

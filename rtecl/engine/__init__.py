@@ -19,7 +19,7 @@ import importlib
 #: Where each name of the package's surface lives.
 _SURFACE = {
     "EngineConfig": "rtecl.engine.config", "Engine": "rtecl.engine.engine", "FrameResult": "rtecl.engine.frame",
-    "SHADING": "rtecl.engine.simulation", "SimulationRun": "rtecl.engine.simulation",
+    "SHADING": "rtecl.engine.host_shading", "SimulationRun": "rtecl.engine.simulation",
     "simulate": "rtecl.engine.simulation",
 }
 

@@ -4,6 +4,7 @@ import dataclasses
 import math
 from typing import ClassVar
 
+from rtecl.engine.records import PACKET  # the spec fixes the packet width: not a parameter
 from rtecl.errors import InputError
 
 try:
@@ -11,10 +12,15 @@ try:
 except ModuleNotFoundError:  # Python 3.10: setup.cfg installs tomli there
     import tomli as tomllib
 
-#: Rays per thread: the spec fixes the packet width, so it is not a parameter.
-PACKET = 4
 
 CACHES = ("l1_node", "l1_vertex", "l2")
+
+#: Cycles a launch simulates by default (``launch_cycles`` = 0), by device. Fewer launches cost
+#: less host time (each is 0.3-1 ms of the host's between kernels on PoCL); no count depends on
+#: it. On a GPU one work-item runs the whole machine, so a launch lasts longer than on a CPU,
+#: and a display driver's watchdog may end a kernel after a few seconds.
+CPU_LAUNCH = 2_000_000
+GPU_LAUNCH = 200_000
 
 #: How a ray crosses a treelet boundary (``treelet_crossing``).
 CROSSINGS = ("stop", "defer")
@@ -39,8 +45,21 @@ _MINIMUM = {
 MAX_THREADS = 4096
 _MAXIMUM = {"threads": (MAX_THREADS, "threads per unit (64 times the design's; use --units for more)")}
 
+#: The float parameters: True where they must be positive, else non-negative.
+_FLOATS = {"clock_ghz": True, "treelet_charge": False, "mem_gbs": False}
+
 #: Every integer parameter reaches the kernels as a 32-bit constant.
 INT_LIMIT = (1 << 31) - 1
+
+
+def minimum(name: str) -> int | None:
+    """The least value integer parameter ``name`` takes (None: no bound but 32 bits)."""
+    return _MINIMUM[name][0] if name in _MINIMUM else None
+
+
+def positive(name: str) -> bool:
+    """Whether float parameter ``name`` must be positive (else it may be 0)."""
+    return _FLOATS[name]
 
 
 def _field(default, unit, help):
@@ -133,9 +152,10 @@ class EngineConfig:
                             "lazy (all units on one queue, the design's), lazy-per-unit, largest")
     treelet_kb: int = _field(0, "kB", "treelet budget; 0: the L1 node cache size (spec default)")
     launch_cycles: int = _field(0, "cycles", "cycles one kernel launch simulates before the "
-                                "host reads the results; 0: by device, 2000000 on a CPU, 200000 "
-                                "on a GPU, where one work-item's long launch could meet a display "
-                                "driver's watchdog (simulator choice; no count depends on it)")
+                                f"host reads the results; 0: by device, {CPU_LAUNCH:,} on a CPU, "
+                                f"{GPU_LAUNCH:,} on a GPU, where one work-item's long launch could "
+                                "meet a display driver's watchdog (simulator choice; no count "
+                                "depends on it)")
     queue_capacity: int = _field(1 << 18, "ray records", "rays the input queue in global memory "
                                  "holds; when it is full the shader's store waits, and a ray's "
                                  "latency counts from its store (SPEC §4); 262144: all primary "
@@ -151,15 +171,12 @@ class EngineConfig:
                 raise InputError(f"engine config: {f.name}={value!r}: expected true or false")
             if f.type is int and (isinstance(value, bool) or not isinstance(value, int)):
                 raise InputError(f"engine config: {f.name}={value!r}: expected an integer")
-        from rtecl.accel.treelets import PARTITIONS
-        from rtecl.host.scheduler import SCHEDULERS
-
-        for name, allowed in (("scheduler", tuple(SCHEDULERS)), ("treelet_partition", PARTITIONS),
-                              ("treelet_crossing", CROSSINGS)):
-            if getattr(self, name) not in allowed:
-                raise InputError(f"engine config: {name}={getattr(self, name)!r}: expected one of "
+        for f in dataclasses.fields(self):
+            allowed = self.choices(f.name)
+            if allowed is not None and getattr(self, f.name) not in allowed:
+                raise InputError(f"engine config: {f.name}={getattr(self, f.name)!r}: expected one of "
                                  f"{', '.join(allowed)}")
-        for name, positive in (("clock_ghz", True), ("treelet_charge", False), ("mem_gbs", False)):
+        for name, positive in _FLOATS.items():
             c = getattr(self, name)
             if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) \
                     or c < 0 or (positive and c == 0):
@@ -205,6 +222,16 @@ class EngineConfig:
         if not _pow2(lines // ways):
             raise InputError(f"engine config: {size} give {lines // ways} sets: the number of "
                              "sets must be a power of two")
+
+    @staticmethod
+    def choices(name: str) -> tuple[str, ...] | None:
+        """The values name parameter ``name`` takes, from the registry that defines them (None:
+        not a name parameter)."""
+        from rtecl.accel.treelets import PARTITIONS
+        from rtecl.host.scheduler import SCHEDULERS
+
+        return {"scheduler": tuple(SCHEDULERS), "treelet_partition": tuple(PARTITIONS),
+                "treelet_crossing": CROSSINGS}.get(name)
 
     @property
     def packet(self):

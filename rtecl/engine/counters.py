@@ -1,46 +1,127 @@
-"""The engine's raw event counters: one list of names, shared by the kernel and the report.
+"""The engine's raw event counters, each declared once with its unit and what it counts (as
+gem5's ``ADD_STAT`` and pbrt's ``STAT_COUNTER`` do), and shared by the kernel and the report.
 
 The kernel sees each name as a macro ``C_<NAME>`` (its index into one ``ulong`` array), passed at
 build time from ``NAMES``, so the two sides cannot disagree. Derived figures (hit rates, GB/s)
-are computed from these in ``rtecl.engine.report``, never counted separately.
+are computed from these in ``rtecl.engine.report``, never counted separately. ``dump`` writes
+them as one greppable text block: name, value, unit, description.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-_CACHE = ("access", "hit", "merged", "miss")
+
+@dataclasses.dataclass(frozen=True)
+class Counter:
+    """One counter: its name (the kernel's C_<NAME>), its unit, and what it counts."""
+
+    name: str
+    unit: str
+    description: str
+
+
+def _cache(prefix: str, what: str) -> list[Counter]:
+    return [Counter(f"{prefix}_access", "requests", f"{what}: line requests"),
+            Counter(f"{prefix}_hit", "requests", f"{what}: requests that found their line there"),
+            Counter(f"{prefix}_merged", "requests", f"{what}: requests merged into a fill already in flight"),
+            Counter(f"{prefix}_miss", "requests", f"{what}: requests that started a fill")]
+
+
+#: Every engine counter, in kernel index order.
+COUNTERS = (
+    # IO unit and queues
+    Counter("rays_loaded", "rays", "rays loaded into threads, from any queue"),
+    Counter("input_rays_loaded", "rays", "rays loaded from the input queue"),
+    Counter("rays_finished", "rays", "results written to the output queue"),
+    Counter("threads_loaded", "loads", "thread loads of the IO units"),
+    Counter("store_cycle_sum", "cycles", "cycles at which rays were stored into the input queue, summed"),
+    Counter("result_cycle_sum", "cycles", "cycles at which results were written, summed (less "
+            "store_cycle_sum: the rays' total latency)"),
+    # treelets
+    Counter("treelet_rays_stored", "records", "queue records stored into treelet queues"),
+    Counter("treelet_rays_loaded", "records", "queue records loaded from treelet queues"),
+    Counter("treelet_entries_stored", "entries", "stack entries written with treelet queue records"),
+    Counter("treelet_entries_loaded", "entries", "stack entries read with treelet queue records"),
+    Counter("treelet_runs_cut", "loads", "loads whose run of stack entries was cut at the limit"),
+    Counter("queue_switches", "switches", "switches of a unit's active treelet queue"),
+    Counter("switch_queue_sum", "rays", "sizes of the queues switched to, summed"),
+    # units
+    Counter("trav_passes", "passes", "traversal unit passes"),
+    Counter("trav_busy_cycles", "cycles", "cycles the traversal unit's issue slot was held"),
+    Counter("node_fetches", "nodes", "nodes fetched through the L1 node cache"),
+    Counter("geom_passes", "passes", "geometry unit passes (triangles and instances)"),
+    Counter("instance_passes", "passes", "geometry passes that transformed rays into an instance"),
+    Counter("triangle_tests", "tests", "ray-triangle tests"),
+    # caches
+    *_cache("l1_node", "L1 node cache"),
+    Counter("l1_node_bytes", "bytes", "bytes the L1 node cache delivered to the traversal unit"),
+    *_cache("l1_vertex", "L1 vertex cache"),
+    Counter("l1_vertex_bytes", "bytes", "bytes the L1 vertex cache delivered to the geometry unit"),
+    *_cache("l2_node", "L2, for the L1 node caches"),
+    *_cache("l2_vertex", "L2, for the L1 vertex caches"),
+    Counter("mem_lines", "lines", "lines filled from main memory"),
+    Counter("mem_line_bytes", "bytes", "bytes of the lines filled from main memory"),
+    Counter("stack_spill_bytes", "bytes", "bytes of stack entries spilled to and refilled from main memory"),
+    # main memory
+    Counter("mem_queue_cycles", "cycles", "cycles fills waited for their memory channel, summed"),
+    Counter("mem_latency_sum", "cycles", "latencies of the fills, summed"),
+    # thread-cycles by state (they sum to threads x cycles)
+    Counter("tc_idle", "thread-cycles", "threads without rays"),
+    Counter("tc_trav_pipe", "thread-cycles", "threads in the traversal pipeline"),
+    Counter("tc_geom_pipe", "thread-cycles", "threads in the geometry pipeline"),
+    Counter("tc_trav_mem", "thread-cycles", "threads waiting for a node fill"),
+    Counter("tc_geom_mem", "thread-cycles", "threads waiting for a vertex fill"),
+    Counter("tc_trav_wait", "thread-cycles", "threads ready, waiting for the busy traversal unit"),
+    Counter("tc_geom_wait", "thread-cycles", "threads ready, waiting for the busy geometry unit"),
+    # cycles a unit issued nothing, by cause (a geometry issue that misses counts as idle
+    # waiting for memory: it used the issue cycle but not the unit)
+    Counter("trav_idle_mem", "cycles", "traversal unit idle while some thread waits for a fill"),
+    Counter("trav_idle_norays", "cycles", "traversal unit idle while idle threads find no ray"),
+    Counter("trav_idle_other", "cycles", "traversal unit idle otherwise (pipeline latency)"),
+    Counter("geom_idle_mem", "cycles", "geometry unit idle while some thread waits for a fill"),
+    Counter("geom_idle_norays", "cycles", "geometry unit idle while idle threads find no ray"),
+    Counter("geom_idle_other", "cycles", "geometry unit idle otherwise (pipeline latency)"),
+    Counter("geom_busy_cycles", "cycles", "cycles the geometry unit was occupied"),
+    Counter("max_stack_depth", "entries", "the deepest thread stack (the largest of all units)"),
+    Counter("max_record_depth", "entries", "the deepest treelet queue record stack (the largest of all units)"),
+)
 
 #: Counter names, in kernel index order.
-NAMES = (
-    # IO unit and queues: rays loaded into threads (from the input queue among them), results
-    # written; the cycles at which rays were stored into the input queue and their results
-    # written, summed (their difference is the rays' total latency)
-    "rays_loaded", "input_rays_loaded", "rays_finished", "threads_loaded", "store_cycle_sum",
-    "result_cycle_sum",
-    # treelets: queue records stored and loaded, the stack entries they wrote and read, runs cut
-    # at the load limit, switches of the active queue and the sizes of the queues switched to
-    "treelet_rays_stored", "treelet_rays_loaded", "treelet_entries_stored", "treelet_entries_loaded",
-    "treelet_runs_cut", "queue_switches", "switch_queue_sum",
-    # units
-    "trav_passes", "trav_busy_cycles", "node_fetches", "geom_passes", "instance_passes",
-    "triangle_tests",
-    # caches: requests, hits, requests merged into a fill in flight, misses; bytes delivered
-    *(f"l1_node_{k}" for k in _CACHE), "l1_node_bytes",
-    *(f"l1_vertex_{k}" for k in _CACHE), "l1_vertex_bytes",
-    *(f"l2_node_{k}" for k in _CACHE), *(f"l2_vertex_{k}" for k in _CACHE),
-    "mem_lines", "mem_line_bytes", "stack_spill_bytes",
-    # main memory: cycles fills waited for their channel, and their latency summed
-    "mem_queue_cycles", "mem_latency_sum",
-    # thread-cycles by state: where the 64 threads' time went (they sum to threads x cycles)
-    "tc_idle", "tc_trav_pipe", "tc_geom_pipe", "tc_trav_mem", "tc_geom_mem",
-    "tc_trav_wait", "tc_geom_wait",
-    # cycles in which a unit issued nothing, by cause (a geometry issue that misses counts as
-    # idle waiting for memory: it used the issue cycle but not the unit)
-    "trav_idle_mem", "trav_idle_norays", "trav_idle_other",
-    "geom_idle_mem", "geom_idle_norays", "geom_idle_other", "geom_busy_cycles",
-    "max_stack_depth", "max_record_depth",
+NAMES = tuple(c.name for c in COUNTERS)
+
+#: The host's counts of a frame beside the engine's (rtecl.engine.frame.run_frame): the
+#: ``shade_stops_<cause>`` are one per ShadeCause.
+HOST_COUNTERS = (
+    Counter("rays_submitted", "rays", "rays the shader submitted (every one must finish)"),
+    Counter("launches", "launches", "kernel launches of the frame"),
+    Counter("stored_ahead", "rays", "rays the shader prepared ahead that the engine stored itself"),
+    Counter("shade_stops_", "stops", "launches that stopped for shading, by cause"),
 )
+
+
+def describe(name: str) -> Counter:
+    """The declaration of counter ``name``, an engine or a host one."""
+    for c in COUNTERS:
+        if c.name == name:
+            return c
+    for c in HOST_COUNTERS:
+        if name == c.name or (c.name.endswith("_") and name.startswith(c.name)):
+            return c
+    raise KeyError(f"counter {name!r} is not declared (rtecl/engine/counters.py)")
+
+
+def dump(values: dict[str, int]) -> str:
+    """Counters as a text block, one per line: name, value, unit, description."""
+    width = max(map(len, values), default=0)
+    lines = []
+    for name, value in values.items():
+        c = describe(name)
+        what = c.description + (f" ({name[len(c.name):]})" if c.name.endswith("_") else "")
+        lines.append(f"{name:<{width}}  {value:>16,}  {c.unit:<13}  {what}")
+    return "\n".join(lines)
 
 
 def defines() -> tuple[tuple[str, str], ...]:

@@ -24,7 +24,8 @@ from rtecl.engine import records as R
 from rtecl.engine.config import EngineConfig
 from rtecl.engine.launches import Launches
 from rtecl.engine.limits import check_units_fit
-from rtecl.engine.memory import LATENCY_BINS, MEM_INTERLEAVE, POOL_START, MemoryMap, TreeletPool
+from rtecl.engine.memory import (LATENCY_BINS, LATENCY_LINEAR_SHIFT, LATENCY_OCTAVE_SHIFT, MEM_INTERLEAVE,
+                                 POOL_START, MemoryMap, TreeletPool)
 from rtecl.host.scheduler import SCHEDULERS
 from rtecl.hostmem import keep_host_memory
 
@@ -92,7 +93,7 @@ class Engine(Launches):
         self.res_cap = RESULT_BUFFER + R.PACKET * cfg.threads * cfg.units
         self.pool_start = (pool_capacity or POOL_START) if cfg.treelets else 1
         n = self.treelets.count if self.treelets else 0
-        self.tournament_leaves = 1 << max(0, (max(n, 1) - 1).bit_length())
+        self.tournament_levels = max(0, (max(n, 1) - 1).bit_length())  # the scheduler's tree
         self.shade_eagerly = shade_eagerly
         self.memory_map = MemoryMap(image.nbytes, self.ring_slots, self.res_cap, n, self.counted_sizes(),
                                     self.record_stack, max(cfg.mem_channels, 1))
@@ -169,11 +170,13 @@ class Engine(Launches):
         starts = self.treelets.starts if self.treelets else np.zeros(2, np.int64)
         self.d_starts = rt.to_device(starts.astype(np.uint32), "treelet starts")
         self.d_queues = rt.to_device(np.zeros(max(n, 1), R.TREELET_QUEUE), "treelet queues", True)
-        leaves = self.tournament_leaves
-        tour = np.zeros(2 * leaves, np.uint64)
-        tour[leaves:leaves + n] = 0xFFFFFFFF - np.arange(n, dtype=np.uint64)
+        # kernels/engine_queues.h: leaf t holds ~size << 32 | t, every queue empty at first;
+        # leaves past the treelets hold nothing (all ones), inner nodes the least below.
+        leaves = 1 << self.tournament_levels
+        tour = np.full(2 * leaves, np.iinfo(np.uint64).max, np.uint64)
+        tour[leaves:leaves + n] = np.uint64(0xFFFFFFFF << 32) | np.arange(n, dtype=np.uint64)
         for i in range(leaves - 1, 0, -1):
-            tour[i] = max(tour[2 * i], tour[2 * i + 1])
+            tour[i] = min(tour[2 * i], tour[2 * i + 1])
         self.d_tournament = rt.to_device(tour, "treelet scheduler", True)
         self.pool = TreeletPool(rt, self.pool_start, n, self.record_stack)
         own = cfg.threads * self.units * R.PACKET * self.record_stack if self.defer else 1
@@ -193,7 +196,7 @@ class Engine(Launches):
     def _defines(self, events: bool) -> tuple:
         cfg = self.config
         d = {
-            "ACCEL": int(self.image.layout), "VERTEX_LAYOUT": int(self.image.vertex_layout),
+            "PACKET": R.PACKET, "ACCEL": int(self.image.layout), "VERTEX_LAYOUT": int(self.image.vertex_layout),
             "GEOM_INDEX_CYCLES": cfg.geom_index_cycles, "THREADS": cfg.threads,
             "STACK_ENTRIES": cfg.stack_entries, "STACK_CAP": self.stack_cap,
             "STACK_SPILL": int(cfg.stack_spill), "TRAV_LAT": cfg.trav_latency,
@@ -207,8 +210,9 @@ class Engine(Launches):
             "TREELETS": int(cfg.treelets), "CROSSING_DEFER": int(self.defer),
             "RAY_STACK": self.record_stack, "RECORD_STACK": self.record_stack,
             "RUN_LIMIT": max(1, cfg.stack_entries // R.PACKET),
-            "TOURNAMENT_LEAVES": self.tournament_leaves, "SHADE_EAGERLY": int(self.shade_eagerly),
+            "TOURNAMENT_LEVELS": self.tournament_levels, "SHADE_EAGERLY": int(self.shade_eagerly),
             "UNITS": self.units, "IO_CYCLES": cfg.io_cycles_per_thread, "LATENCY_BINS": LATENCY_BINS,
+            "LATENCY_LINEAR_SHIFT": LATENCY_LINEAR_SHIFT, "LATENCY_OCTAVE_SHIFT": LATENCY_OCTAVE_SHIFT,
             "MEM_CHANNELS": max(cfg.mem_channels, 1), "MEM_INTERLEAVE_SHIFT": _log2(MEM_INTERLEAVE),
             "MEM_FP_PER_BYTE": self.mem_fp_per_byte(), "MEM_ROW_BYTES": cfg.mem_row_bytes,
             "MEM_ROW_HIT": cfg.mem_row_hit, "MEM_ROW_MISS": cfg.mem_row_miss,

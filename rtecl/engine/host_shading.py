@@ -25,6 +25,12 @@ import numpy as np
 from rtecl import queues as Q
 from rtecl.engine import records as R
 
+
+#: How the host's shader makes its rays (``simulate``): ahead from the functional primary hits
+#: where it can (rtecl.engine.shading_ahead), or online as each result comes back; the figures
+#: are the same either way.
+SHADING = ("ahead", "online")
+
 #: What shading one launch's results gives: (queue records, or the ids of rays the engine
 #: stored itself; the cycle each was stored; whether the engine stored them) groups, to hand
 #: over in order.

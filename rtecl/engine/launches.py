@@ -16,6 +16,7 @@ import pyopencl as cl
 
 from rtecl import queues as Q
 from rtecl.engine import records as R
+from rtecl.engine.config import CPU_LAUNCH, GPU_LAUNCH
 from rtecl.errors import InternalError, RteclError
 
 
@@ -23,17 +24,10 @@ class EngineStackOverflow(RteclError):
     """A thread needed more stack entries than the engine has (and spilling is off)."""
 
 
-#: Cycles a launch simulates by default (EngineConfig.launch_cycles = 0). Fewer launches cost
-#: less host time (each is 0.3-1 ms of the host's between kernels on PoCL); no count depends on
-#: it. On a GPU one work-item runs the whole machine, so a launch lasts longer than on a CPU,
-#: and a display driver's watchdog may end a kernel after a few seconds.
-CPU_LAUNCH = 2_000_000
-GPU_LAUNCH = 200_000
-
-
-def default_launch_cycles(rt: Runtime) -> int:
+def default_launch_cycles(rt) -> int:
     """Cycles a launch simulates on ``rt``'s device where the configuration leaves it (0)."""
     return CPU_LAUNCH if rt.is_cpu else GPU_LAUNCH
+
 
 class Launches:
     """The launch protocol of ``Engine`` (a base class of it): what the host may do between

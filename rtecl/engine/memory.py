@@ -13,9 +13,12 @@ from rtecl import layouts as L
 from rtecl.engine import records as R
 from rtecl.errors import InternalError
 
-#: Bins of each unit's memory latency histogram (kernels/engine_memory.h latency_bin): 1-cycle
-#: bins below 8192 cycles, then 64 per octave up to 2**64.
-LATENCY_BINS = 8192 + 51 * 64
+#: Each unit's memory latency histogram (kernels/engine_memory.h latency_bin, which gets these
+#: as build-time macros): 1-cycle bins below 2**LATENCY_LINEAR_SHIFT cycles, then
+#: 2**LATENCY_OCTAVE_SHIFT bins per octave up to 2**64.
+LATENCY_LINEAR_SHIFT = 13
+LATENCY_OCTAVE_SHIFT = 6
+LATENCY_BINS = (1 << LATENCY_LINEAR_SHIFT) + (64 - LATENCY_LINEAR_SHIFT) * (1 << LATENCY_OCTAVE_SHIFT)
 
 #: Bytes of the blocks main memory interleaves across its channels.
 MEM_INTERLEAVE = 64
@@ -29,8 +32,10 @@ POOL_RESERVE = 1 << 22
 
 def latency_bin_edges() -> np.ndarray:
     """The lower edge of every latency histogram bin, in cycles (the last edge closes it)."""
-    octaves = [2.0 ** (13 + o) * (1 + np.arange(64) / 64) for o in range(51)]
-    return np.concatenate([np.arange(8192, dtype=np.float64), *octaves, [2.0 ** 64]])
+    per_octave = 1 << LATENCY_OCTAVE_SHIFT
+    octaves = [2.0 ** (LATENCY_LINEAR_SHIFT + o) * (1 + np.arange(per_octave) / per_octave)
+               for o in range(64 - LATENCY_LINEAR_SHIFT)]
+    return np.concatenate([np.arange(1 << LATENCY_LINEAR_SHIFT, dtype=np.float64), *octaves, [2.0 ** 64]])
 
 
 class MemoryMap:

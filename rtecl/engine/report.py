@@ -5,6 +5,8 @@ Hit rates are percent of requests; bandwidths are GB/s (1e9 B/s) at the configur
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from rtecl.engine.config import EngineConfig
@@ -144,45 +146,80 @@ def units_detail(rows: list[dict[str, int]], cycles: int) -> list[dict]:
     } for u, c in enumerate(rows)]
 
 
-#: Rows of the printed column: (label, key, format).
-ROWS = (
-    ("rays", "rays", "{:,}"),
-    ("cycles", "cycles", "{:,}"),
-    ("throughput [Mrays/s]", "throughput_mrays", "{:.1f}"),
-    ("L1 hit rate vertices [%]", "l1_hit_vertices", "{:.1f}"),
-    ("L1 hit rate nodes [%]", "l1_hit_nodes", "{:.1f}"),
-    ("L1 bandwidth vertices [GB/s]", "l1_bw_vertices_gbs", "{:.2f}"),
-    ("L1 bandwidth nodes [GB/s]", "l1_bw_nodes_gbs", "{:.2f}"),
-    ("L2 hit rate vertices [%]", "l2_hit_vertices", "{:.1f}"),
-    ("L2 hit rate nodes [%]", "l2_hit_nodes", "{:.1f}"),
-    ("L2 bandwidth vertices [GB/s]", "l2_bw_vertices_gbs", "{:.2f}"),
-    ("L2 bandwidth nodes [GB/s]", "l2_bw_nodes_gbs", "{:.2f}"),
-    ("ray bandwidth [GB/s]", "ray_bw_gbs", "{:.2f}"),
-    ("ray traffic [GB/frame]", "ray_gb_per_frame", "{:.3f}"),
-    ("fill bandwidth [GB/s]", "fill_bw_gbs", "{:.2f}"),
-    ("memory bandwidth [GB/s]", "mem_bw_gbs", "{:.2f}"),
-    ("latency [cycles]", "latency_cycles", "{:,.0f}"),
-    ("memory latency mean / p99 [cycles]", "mem_latency_text", "{}"),
-    ("DRAM utilisation", "dram_utilisation", "{:.1%}"),
-    ("rays in flight (mean)", "rays_in_flight_mean", "{:,.0f}"),
-    ("queue switches", "queue_switches", "{:,}"),
-    ("avg. queue size", "avg_queue_size", "{:.0f}"),
-    ("treelet crossings per ray", "crossings_per_ray", "{:.2f}"),
-    ("traversal unit busy [%]", "trav_utilisation", "{:.1%}"),
-    ("geometry unit busy [%]", "geom_utilisation", "{:.1%}"),
-    ("mean threads occupied", "mean_threads_occupied", "{:.1f}"),
-    ("host seconds", "host_s", "{:.2f}"),
-    ("simulated rays / host s", "sim_rays_per_host_s", "{:,.0f}"),
-    ("simulated cycles / host s", "sim_cycles_per_host_s", "{:,.0f}"),
-)
+@dataclasses.dataclass(frozen=True)
+class Figure:
+    """How a derived figure is shown: its label, its unit ("" for a count) and its format."""
+
+    label: str
+    unit: str
+    fmt: str
+
+    def heading(self, unit: str | None = None) -> str:
+        """``label [unit]``; ``unit`` where a table shows it scaled."""
+        u = self.unit if unit is None else unit
+        return f"{self.label} [{u}]" if u else self.label
+
+
+#: Every figure a report shows, by record key: the one table of labels that ``format_column``
+#: and the studies' tables (rtecl.study) print.
+FIGURES = {
+    "rays": Figure("rays", "", "{:,}"),
+    "cycles": Figure("cycles", "", "{:,}"),
+    "throughput_mrays": Figure("throughput", "Mrays/s", "{:.1f}"),
+    "l1_hit_vertices": Figure("L1 hit rate vertices", "%", "{:.1f}"),
+    "l1_hit_nodes": Figure("L1 hit rate nodes", "%", "{:.1f}"),
+    "l1_bw_vertices_gbs": Figure("L1 bandwidth vertices", "GB/s", "{:.2f}"),
+    "l1_bw_nodes_gbs": Figure("L1 bandwidth nodes", "GB/s", "{:.2f}"),
+    "l2_hit_vertices": Figure("L2 hit rate vertices", "%", "{:.1f}"),
+    "l2_hit_nodes": Figure("L2 hit rate nodes", "%", "{:.1f}"),
+    "l2_bw_vertices_gbs": Figure("L2 bandwidth vertices", "GB/s", "{:.2f}"),
+    "l2_bw_nodes_gbs": Figure("L2 bandwidth nodes", "GB/s", "{:.2f}"),
+    "ray_bw_gbs": Figure("ray bandwidth", "GB/s", "{:.2f}"),
+    "ray_gb_per_frame": Figure("ray traffic", "GB/frame", "{:.3f}"),
+    "fill_bw_gbs": Figure("fill bandwidth", "GB/s", "{:.2f}"),
+    "mem_bw_gbs": Figure("memory bandwidth", "GB/s", "{:.2f}"),
+    "mem_bw_published_reading": Figure("fills/s + ray GB/frame", "GB/s + GB", "{:.1f}"),
+    "latency_cycles": Figure("latency", "cycles", "{:,.0f}"),
+    "mem_latency_text": Figure("memory latency mean / p99", "cycles", "{}"),
+    "dram_utilisation": Figure("DRAM utilisation", "", "{:.1%}"),
+    "rays_in_flight_mean": Figure("rays in flight (mean)", "", "{:,.0f}"),
+    "queue_switches": Figure("queue switches", "", "{:,.0f}"),
+    "avg_queue_size": Figure("avg. queue size", "", "{:.0f}"),
+    "crossings_per_ray": Figure("treelet crossings per ray", "", "{:.2f}"),
+    "trav_utilisation": Figure("traversal unit busy", "", "{:.1%}"),
+    "geom_utilisation": Figure("geometry unit busy", "", "{:.1%}"),
+    "mean_threads_occupied": Figure("mean threads occupied", "", "{:.1f}"),
+    "host_s": Figure("host seconds", "", "{:.2f}"),
+    "sim_rays_per_host_s": Figure("simulated rays / host s", "", "{:,.0f}"),
+    "sim_cycles_per_host_s": Figure("simulated cycles / host s", "", "{:,.0f}"),
+}
+
+#: The figures of ``rtecl simulate``'s printed column, in order.
+COLUMN = ("rays", "cycles", "throughput_mrays", "l1_hit_vertices", "l1_hit_nodes", "l1_bw_vertices_gbs",
+          "l1_bw_nodes_gbs", "l2_hit_vertices", "l2_hit_nodes", "l2_bw_vertices_gbs", "l2_bw_nodes_gbs",
+          "ray_bw_gbs", "ray_gb_per_frame", "fill_bw_gbs", "mem_bw_gbs", "latency_cycles", "mem_latency_text",
+          "dram_utilisation", "rays_in_flight_mean", "queue_switches", "avg_queue_size", "crossings_per_ray",
+          "trav_utilisation", "geom_utilisation", "mean_threads_occupied", "host_s", "sim_rays_per_host_s",
+          "sim_cycles_per_host_s")
+
+
+def per_ray(rec: dict, what: str) -> float | None:
+    """Bytes per finished ray of a record: ``l1_node`` (what the L1 node cache delivered to the
+    traversal unit), ``l1_vertex`` (what the L1 vertex cache delivered to the geometry unit:
+    index records, vertices, instance matrix rows) or ``fill`` (filled from main memory: lines
+    and stack spills); None without finished rays."""
+    c = rec["counters"]
+    nbytes = {"l1_node": c["l1_node_bytes"], "l1_vertex": c["l1_vertex_bytes"],
+              "fill": c["mem_line_bytes"] + c["stack_spill_bytes"]}[what]
+    return nbytes / c["rays_finished"] if c["rays_finished"] else None
 
 
 def format_column(rec: dict) -> str:
     """The figures as a two-column text table (``-`` where a figure does not apply)."""
     lines = []
-    for label, key, fmt in ROWS:
-        v = rec.get(key)
-        lines.append(f"{label:30} {'-' if v is None else fmt.format(v)}")
+    for key in COLUMN:
+        v, f = rec.get(key), FIGURES[key]
+        lines.append(f"{f.heading():30} {'-' if v is None else f.fmt.format(v)}")
     for unit in ("trav", "geom"):
         idle = rec.get(f"{unit}_idle") or {}
         if idle:

@@ -11,12 +11,9 @@ from rtecl.accel import accel_name
 from rtecl.engine.config import EngineConfig
 from rtecl.engine.engine import Engine
 from rtecl.engine.frame import FrameResult, run_frame
+from rtecl.engine.host_shading import SHADING
 from rtecl.engine.report import channel_figures, figures, latency_percentile, units_detail
 from rtecl.errors import InputError
-
-
-#: How the host's shader makes its rays (``simulate``); the figures are the same either way.
-SHADING = ("ahead", "online")
 
 
 @dataclasses.dataclass

@@ -12,27 +12,33 @@ from pathlib import Path
 
 import numpy as np
 
+from rtecl.engine.report import FIGURES
 from rtecl.study.claims import check
 from rtecl.study.plotting import colours, save
 from rtecl.study.published import CONFERENCE, consistent
 
-#: (label, record key, format, scale)
+#: The rows of SPEC §6's tables: (record key, format, scale, the unit shown scaled, a note), the
+#: labels from rtecl.engine.report.FIGURES.
 ROWS = (
-    ("L1 hit rate % vertices", "l1_hit_vertices", "{:.1f}", 1), ("L1 hit rate % nodes", "l1_hit_nodes", "{:.1f}", 1),
-    ("L1 bandwidth GB/s vertices", "l1_bw_vertices_gbs", "{:.1f}", 1),
-    ("L1 bandwidth GB/s nodes", "l1_bw_nodes_gbs", "{:.1f}", 1),
-    ("L2 hit rate % vertices", "l2_hit_vertices", "{:.1f}", 1), ("L2 hit rate % nodes", "l2_hit_nodes", "{:.1f}", 1),
-    ("L2 bandwidth GB/s vertices", "l2_bw_vertices_gbs", "{:.1f}", 1),
-    ("L2 bandwidth GB/s nodes", "l2_bw_nodes_gbs", "{:.1f}", 1),
-    ("ray traffic GB/frame (published: ray bandwidth)", "ray_gb_per_frame", "{:.3g}", 1),
-    ("fills/s + ray GB/frame (published: memory bandwidth)", "mem_bw_published_reading", "{:.1f}", 1),
-    ("ray traffic GB/s", "ray_bw_gbs", "{:.1f}", 1), ("fill traffic GB/s", "fill_bw_gbs", "{:.2f}", 1),
-    ("memory traffic GB/s (fills + rays)", "mem_bw_gbs", "{:.1f}", 1),
-    ("latency Mcycles", "latency_cycles", "{:.2f}", 1e-6), ("rays in flight", "rays_in_flight_mean", "{:,.0f}", 1),
-    ("queue switches", "queue_switches", "{:,.0f}", 1), ("avg. queue size", "avg_queue_size", "{:.0f}", 1),
-    ("treelet crossings per ray", "crossings_per_ray", "{:.2f}", 1),
-    ("throughput Mrays/s", "throughput_mrays", "{:.1f}", 1),
+    ("l1_hit_vertices", "{:.1f}", 1, None, None), ("l1_hit_nodes", "{:.1f}", 1, None, None),
+    ("l1_bw_vertices_gbs", "{:.1f}", 1, None, None), ("l1_bw_nodes_gbs", "{:.1f}", 1, None, None),
+    ("l2_hit_vertices", "{:.1f}", 1, None, None), ("l2_hit_nodes", "{:.1f}", 1, None, None),
+    ("l2_bw_vertices_gbs", "{:.1f}", 1, None, None), ("l2_bw_nodes_gbs", "{:.1f}", 1, None, None),
+    ("ray_gb_per_frame", "{:.3g}", 1, None, "published: ray bandwidth"),
+    ("mem_bw_published_reading", "{:.1f}", 1, None, "published: memory bandwidth"),
+    ("ray_bw_gbs", "{:.1f}", 1, None, None), ("fill_bw_gbs", "{:.2f}", 1, None, None),
+    ("mem_bw_gbs", "{:.1f}", 1, None, "fills + rays"),
+    ("latency_cycles", "{:.2f}", 1e-6, "Mcycles", None), ("rays_in_flight_mean", "{:,.0f}", 1, None, None),
+    ("queue_switches", "{:,.0f}", 1, None, None), ("avg_queue_size", "{:.0f}", 1, None, None),
+    ("crossings_per_ray", "{:.2f}", 1, None, None),
+    ("throughput_mrays", "{:.1f}", 1, None, None),
 )
+
+
+def row_label(key: str, unit: str | None, note: str | None) -> str:
+    """A row's label: the figure's, its unit as shown, and the note."""
+    return FIGURES[key].heading(unit) + (f" ({note})" if note else "")
+
 
 READING = (
     "Ray traffic counts every queue record each time it crosses main memory, in each direction, at "
@@ -107,10 +113,11 @@ def format_tables(records: list[dict]) -> str:
             lines += [f"### {title}", "", "| | " + " | ".join(column(r) for r in cols) + " |",
                       "|---|" + "---|" * len(cols)]
             pub = [_published(scene, r) for r in cols]
-            for label, key, fmt, scale in ROWS:
+            for key, fmt, scale, unit, note in ROWS:
                 if all(r.get(key) is None for r in cols):
                     continue
-                lines.append(f"| {label} | " + " | ".join(_cell(r, key, fmt, scale, p) for r, p in zip(cols, pub)) + " |")
+                lines.append(f"| {row_label(key, unit, note)} | "
+                             + " | ".join(_cell(r, key, fmt, scale, p) for r, p in zip(cols, pub)) + " |")
             lines.append("")
         by = design_records(recs)
         if by:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from rtecl.accel.params import VERTEX_LAYOUTS
+from rtecl.engine.report import per_ray
 from rtecl.study.plotting import colours
 from rtecl.study.runs import DEFAULT_VERTEX_LAYOUT, FORMAT_ACCELS
 
@@ -30,27 +31,6 @@ def vertex_layout(rec: dict) -> str:
     """The record's vertex layout. A record written before records named it was built with the
     default: its key, which holds the build parameters, is the one a default run has."""
     return rec.get("vertex_layout", DEFAULT_VERTEX_LAYOUT)
-
-
-def _per_ray(rec: dict, counter: str) -> float | None:
-    c = rec["counters"]
-    return c[counter] / c["rays_finished"] if c["rays_finished"] else None
-
-
-def node_bytes_per_ray(rec: dict) -> float | None:
-    """Bytes the L1 node cache delivered to the traversal unit per finished ray."""
-    return _per_ray(rec, "l1_node_bytes")
-
-
-def vertex_bytes_per_ray(rec: dict) -> float | None:
-    """Bytes the L1 vertex cache delivered to the geometry unit per finished ray (index records,
-    vertices and instance matrix rows)."""
-    return _per_ray(rec, "l1_vertex_bytes")
-
-
-def fill_bytes_per_ray(rec: dict) -> float | None:
-    """Bytes filled from main memory (lines and stack spills) per finished ray."""
-    return rec["fill_bytes"] / rec["rays"] if rec["rays"] else None
 
 
 def _pair(a, b, fmt="{:.1f}") -> str:
@@ -88,13 +68,13 @@ def _speedup(rec, rows, setup) -> str:
 #: The tables of a scene: (title, cell(record, rows, setup)).
 TABLES = (
     ("node bytes per ray (L1 node cache to the traversal unit)",
-     lambda r, rows, s: f"{node_bytes_per_ray(r):.1f}"),
+     lambda r, rows, s: f"{per_ray(r, 'l1_node'):.1f}"),
     ("vertex bytes per ray (L1 vertex cache to the geometry unit)",
-     lambda r, rows, s: f"{vertex_bytes_per_ray(r):.1f}"),
+     lambda r, rows, s: f"{per_ray(r, 'l1_vertex'):.1f}"),
     ("L1 hit rate % nodes / vertices", lambda r, rows, s: _pair(r["l1_hit_nodes"], r["l1_hit_vertices"])),
     ("L2 hit rate % nodes / vertices", lambda r, rows, s: _pair(r["l2_hit_nodes"], r["l2_hit_vertices"])
      if r["l2"] else "-"),
-    ("fill bytes per ray (from main memory)", lambda r, rows, s: f"{fill_bytes_per_ray(r):,.1f}"),
+    ("fill bytes per ray (from main memory)", lambda r, rows, s: f"{per_ray(r, 'fill'):,.1f}"),
     ("memory traffic GB/s, fills + rays (fills alone)",
      lambda r, rows, s: f"{r['mem_bw_gbs']:.2f} ({r['fill_bw_gbs']:.2f})"),
     ("throughput Mrays/s (against bkd, copies, in the same setup)",
@@ -211,7 +191,8 @@ def write_format_plots(records: list[dict], out: Path) -> list[Path]:
         plt.close(fig)
 
     figure("formats_bytes.png", [("L1 bytes per ray: nodes (solid), vertices (hatched, on top)",
-                                  node_bytes_per_ray, _every_setup, vertex_bytes_per_ray)], "bytes per ray",
+                                  lambda r: per_ray(r, "l1_node"), _every_setup,
+                                  lambda r: per_ray(r, "l1_vertex"))], "bytes per ray",
            [Patch(facecolor="white", edgecolor="black", hatch="///", label="vertex bytes (on top)")])
     figure("formats_hit_rates.png", [
         ("L1 node hit rate", lambda r: r["l1_hit_nodes"], _every_setup, None),
@@ -219,7 +200,7 @@ def write_format_plots(records: list[dict], out: Path) -> list[Path]:
         ("L2 hit rate, nodes", lambda r: r["l2_hit_nodes"], lambda s: s[0], None),
         ("L2 hit rate, vertices", lambda r: r["l2_hit_vertices"], lambda s: s[0], None),
     ], "hit rate [%]", columns=2, percent=True)
-    figure("formats_memory.png", [("bytes filled from main memory per ray", fill_bytes_per_ray, _every_setup, None)],
-           "bytes per ray")
+    figure("formats_memory.png", [("bytes filled from main memory per ray", lambda r: per_ray(r, "fill"),
+                                   _every_setup, None)], "bytes per ray")
     figure("formats_throughput.png", [("throughput", lambda r: r["throughput_mrays"], _every_setup, None)], "Mrays/s")
     return paths

@@ -1,0 +1,84 @@
+"""``rtecl simulate``'s engine options, generated from ``EngineConfig``'s fields (as gem5 makes its
+parameters' options from their declarations): one flag per field, ``--field-name``, with the
+field's type, unit, help and default; a flag for every bool field has its ``--no-`` form; the
+name fields take the values of the registry they are checked against. Each flag's default is
+None, so that only the flags given override the configuration (a ``--config`` file's, else the
+defaults). The combined flags that set both L1 caches at once stay as aliases (``ALIASES``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import click
+
+from rtecl.engine.config import EngineConfig, minimum, positive
+
+#: Flags that set several fields at once: flag -> (fields, type, help).
+ALIASES = {
+    "l1_kb": (("l1_node_kb", "l1_vertex_kb"), int, "Size of each L1 cache (node and vertex) in kB."),
+    "l1_ways": (("l1_node_ways", "l1_vertex_ways"), int, "Ways of each L1 cache."),
+    "l1_line": (("l1_node_line", "l1_vertex_line"), int, "Line size of each L1 cache in bytes."),
+}
+
+
+class FiniteFloat(click.FloatRange):
+    """A float range that also refuses NaN and infinities (click's FloatRange lets NaN through:
+    every comparison with it is false)."""
+
+    name = "finite float"
+
+    def convert(self, value, param, ctx):
+        rv = click.FLOAT.convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return super().convert(rv, param, ctx)
+
+
+def flag(name: str) -> str:
+    """The option of field ``name``: ``--mem-row-bytes``."""
+    return "--" + name.replace("_", "-")
+
+
+def _option(f: dataclasses.Field):
+    unit, text = f.metadata["unit"], f.metadata["help"]
+    default = f"default: {f.default:,}" if isinstance(f.default, int) and not isinstance(f.default, bool) else \
+        f"default: {'on' if f.default else 'off'}" if isinstance(f.default, bool) else f"default: {f.default}"
+    help_ = f"{text[0].upper()}{text[1:]} [{unit}; {default}]"
+    if f.type is bool:
+        return click.option(f"{flag(f.name)}/--no-{flag(f.name)[2:]}", f.name, default=None, help=help_)
+    choices = EngineConfig.choices(f.name)
+    if choices is not None:
+        kind = click.Choice(choices)
+    elif f.type is int:
+        low = minimum(f.name)
+        kind = click.IntRange(low) if low is not None else click.INT
+    else:
+        kind = FiniteFloat(min=0, min_open=positive(f.name))
+    return click.option(flag(f.name), f.name, type=kind, default=None, help=help_)
+
+
+def engine_options(command):
+    """Decorate ``command`` with one option per EngineConfig field and the aliases; the command
+    receives them as keyword arguments named after the fields (``config_overrides`` collects
+    them)."""
+    for name, (_, kind, text) in reversed(ALIASES.items()):
+        command = click.option(flag(name), name, type=click.IntRange(1) if kind is int else kind, default=None,
+                               help=f"{text} Alias: sets " + " and ".join(flag(n) for n in ALIASES[name][0]) + ".")(command)
+    for f in reversed(dataclasses.fields(EngineConfig)):
+        command = _option(f)(command)
+    return command
+
+
+def config_overrides(kwargs: dict) -> dict:
+    """Take the engine options out of a command's keyword arguments: the EngineConfig fields
+    they set (None: not given). A field's own flag wins over an alias that also sets it."""
+    fields = {f.name for f in dataclasses.fields(EngineConfig)}
+    out = {name: kwargs.pop(name) for name in fields if name in kwargs}
+    for alias, (targets, _, _) in ALIASES.items():
+        value = kwargs.pop(alias, None)
+        for t in targets:
+            if out.get(t) is None:
+                out[t] = value
+    return out
