@@ -2,7 +2,7 @@
 on every OpenCL device that builds (PoCL and Intel's CPU runtime side by side), in one run.
 
     python benchmarks/traversal.py [SCENE] [--spp 4] [--repeat 5] [--device D ...] [--accel A ...]
-                                   [--vertex-layout copies|indexed]
+                                   [--vertex-layout copies|indexed] [--vec-type-hint auto|on|off]
 
 SCENE defaults to `conference` from RTECL_SCENES, else the built-in default. Prints per
 structure the cold build seconds (a fresh build, not the cache) and the image size, then Mrays/s
@@ -81,7 +81,11 @@ def main():
     ap.add_argument("--accel", action="append", choices=list(STRUCTURES),
                     help="structures to time (default: all)")
     ap.add_argument("--vertex-layout", default="copies", choices=["copies", "indexed"])
+    ap.add_argument("--vec-type-hint", default="auto", choices=["auto", "on", "off"],
+                    help="build the trace kernel with vec_type_hint(float4): where it pays (auto), or on or off "
+                         "everywhere, to measure it")
     args = ap.parse_args()
+    hint = {"auto": None, "on": True, "off": False}[args.vec_type_hint]
     name = args.scene or ("conference" if find_scene_file("conference") else None)
     scene = load_scene(name)
     rts = devices(args.device)
@@ -100,7 +104,7 @@ def main():
             print(f"build {accel:5}: {s.build_s:6.2f} s  {s.nodes:,} nodes, depth {s.max_depth}, "
                   f"{s.bytes / 2**20:.1f} MiB, SAH {s.sah_cost:.1f}")
 
-    tracers = {(a, i): Tracer(img, rt) for a, img in images.items() for i, rt in enumerate(rts)}
+    tracers = {(a, i): Tracer(img, rt, vec_type_hint=hint) for a, img in images.items() for i, rt in enumerate(rts)}
     ref = next(iter(tracers.values())).trace(primary)
     ao, _ = ao_rays(scene, primary, ref.t, ref.prim, np.arange(len(primary)), AOParams(spp=args.spp))
     es = embree_scene(scene)

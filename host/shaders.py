@@ -141,7 +141,7 @@ class AOShader:
         self.primary_done[pix] = True
         cycle = results["cycle"].astype(np.int64)
         ao_ids = ids[~is_primary] - self.n_pixels
-        owner, sample = ao_ids // self.params.spp, ao_ids % self.params.spp
+        owner = ao_ids // self.params.spp
         hit = results["hit"]["prim"][~is_primary] >= 0
         # A hit subtracts the ray's weight from its pixel's ambient light; kept as a count so
         # that the value does not depend on the order results arrive in.

@@ -3,10 +3,14 @@
 The package is laid out by the architecture of the machine it models:
 
 - ``rtecl.scene`` / ``rtecl.loaders`` / ``rtecl.procedural`` / ``rtecl.camera``: input scenes and views;
-- ``rtecl.accel``: host-side builders of the B-KD tree and the two BVHs, serialized into byte images;
-- ``rtecl.layouts``: every memory record as a numpy dtype, mirrored in ``kernels/layouts.h``;
-- ``rtecl.kernels``: the OpenCL sources (functional traversal now, the cycle model later);
-- ``rtecl.host``: what the general-purpose cores do (ray generation, shading);
+- ``rtecl.accel``: host-side builders of the B-KD trees and the BVHs (binary, 4-wide, compressed
+  8-wide; flat and two-level), serialized into byte images;
+- ``rtecl.layouts``: every image record as a numpy dtype, mirrored in ``kernels/layouts.h``;
+- ``rtecl.kernels``: the OpenCL sources: the functional traversal and the cycle-level engine;
+- ``rtecl.queues``: the records the shader cores and the engine exchange;
+- ``rtecl.host``: what the general-purpose cores do (ray generation, shading, treelet scheduling);
+- ``rtecl.engine``: the engine's host side, its counters and report;
+- ``rtecl.study``: the studies of ``rtecl reproduce``;
 - ``rtecl.opencl`` / ``rtecl.device``: the OpenCL runtimes and the device the kernels run on;
 - ``rtecl.cli``: the ``rtecl`` command.
 

@@ -6,7 +6,9 @@ reused (``rtecl reproduce --reuse-stale`` keeps such results on purpose and mark
 It is the package version and a hash of every kernel source and every Python module of the
 package except those that only present results (``PRESENTATION``): a new module counts as part
 of the model until it is listed there, so forgetting to list one costs a re-run, never a stale
-figure.
+figure. Sources that move code without moving a figure (checked with the 72-run exactness dump,
+``tests/exactness_dump.py``) keep the earlier version: ``EQUIVALENT`` names them, so that a
+stored campaign does not go stale because files moved.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import rtecl
 #: Modules (relative to the package's folders) that format, plot or orchestrate results without
 #: changing a simulated figure; a name ending in / stands for every module below it.
 PRESENTATION = frozenset({
-    "rtecl/cli.py", "rtecl/study/", "rtecl/versioning.py", "rtecl/errors.py",
+    "rtecl/cli.py", "rtecl/config_options.py", "rtecl/study/", "rtecl/versioning.py", "rtecl/errors.py",
     # Which runtime runs the kernels and what a record says of it (the build options, which do
     # change figures, live in rtecl/opencl/probe.py, part of the model).
     "rtecl/provenance.py", "rtecl/opencl/__init__.py", "rtecl/opencl/icd.py", "rtecl/opencl/cpu.py",
@@ -52,13 +54,39 @@ def _sources() -> list[tuple[str, Path]]:
     return out
 
 
-@functools.cache
-def model_version() -> str:
-    """``<package version>+<first 12 hex digits of the sources' hash>``."""
+#: Sources declared to compute every figure as an earlier version's did: their own version ->
+#: (the version they keep, the commit that version is the sources of, why). Each entry rests on
+#: the 72-run exactness dump coming out identical at both; any later change to a model source
+#: makes a new version, as it must.
+EQUIVALENT = {
+    "0.1.0+ac837c5075a7": (
+        "0.1.0+7b31139e6d82", "130897a",
+        "issues 10/16 (device choice, provenance, errors) and 11/16 (the house: modules moved and "
+        "split, kernels reorganized): every counter, cycle, channel's bytes, latency histogram and "
+        "pixel of the 72-run dump identical"),
+}
+
+
+def source_hash(named_sources) -> str:
+    """``<package version>+<first 12 hex digits>`` of (name, bytes) pairs, in the order given."""
     h = hashlib.sha256()
-    for name, path in _sources():
+    for name, data in named_sources:
         h.update(name.encode())
         h.update(b"\0")
-        h.update(path.read_bytes())
+        h.update(data)
         h.update(b"\0")
     return f"{rtecl.__version__}+{h.hexdigest()[:12]}"
+
+
+@functools.cache
+def source_version() -> str:
+    """The version of this tree's model sources themselves (before ``EQUIVALENT``)."""
+    return source_hash((name, path.read_bytes()) for name, path in _sources())
+
+
+@functools.cache
+def model_version() -> str:
+    """The version records carry: ``source_version()``, or the earlier version its sources are
+    declared equivalent to."""
+    raw = source_version()
+    return EQUIVALENT[raw][0] if raw in EQUIVALENT else raw

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -20,6 +21,7 @@ from rtecl.host.ao import AOParams
 from test_cli import run
 
 QUICK = ("reproduce", "--scenes", "tiny", "--quick", "--spp", "2")
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _records(path):
@@ -161,14 +163,74 @@ def test_model_version_follows_the_model_sources(tmp_path, monkeypatch):
     source = tmp_path / "k.h"
     source.write_text("int a;")
     monkeypatch.setattr(versioning, "_sources", lambda: [("kernels/k.h", source)])
-    versioning.model_version.cache_clear()
+    _clear_versions()
     try:
         before = versioning.model_version()
         source.write_text("int b;")
-        versioning.model_version.cache_clear()
+        _clear_versions()
         assert versioning.model_version() != before and before.startswith("0.")
     finally:
-        versioning.model_version.cache_clear()
+        _clear_versions()
+
+
+def _clear_versions():
+    versioning.source_version.cache_clear()
+    versioning.model_version.cache_clear()
+
+
+def _commit_source_version(commit: str) -> str:
+    """What the model sources of git ``commit`` hash to, by that commit's own PRESENTATION: how
+    ``versioning.source_version`` read that tree."""
+    import ast
+    from pathlib import PurePosixPath
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, check=True).stdout
+
+    names = git("ls-tree", "-r", "--name-only", commit).decode().split("\n")
+    tree = ast.parse(git("show", f"{commit}:rtecl/versioning.py").decode())
+    assign = next(n for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                  and any(getattr(t, "id", None) == "PRESENTATION" for t in n.targets))
+    listed = ast.literal_eval(assign.value.args[0])
+
+    def presentation(name):
+        return name in listed or any(name.startswith(p) for p in listed if p.endswith("/"))
+
+    sources = []
+    for folder in ("rtecl", "host", "kernels"):
+        paths = sorted(PurePosixPath(n) for n in names if n.startswith(folder + "/")
+                       and PurePosixPath(n).suffix in (".py", ".cl", ".h"))
+        sources += [(str(p), git("show", f"{commit}:{p}")) for p in paths if not presentation(str(p))]
+    return versioning.source_hash(sources)
+
+
+def test_every_declared_equivalence_names_the_version_of_its_commit():
+    # An entry keeps records of an older version current: that version must be the one its
+    # commit's sources really had, and sources listed there must keep it.
+    for raw, (old, commit, why) in versioning.EQUIVALENT.items():
+        if subprocess.run(["git", "-C", str(REPO), "cat-file", "-e", f"{commit}^{{commit}}"],
+                          capture_output=True).returncode:
+            pytest.skip(f"commit {commit} is not in this checkout's history (a shallow clone?)")
+        assert _commit_source_version(commit) == old, why
+        if versioning.source_version() == raw:
+            assert versioning.model_version() == old
+
+
+def test_records_of_an_equivalent_version_are_not_run_again(capsys, tmp_path, monkeypatch):
+    code, _, err = run(capsys, *QUICK, "--jobs", "1", "--out", str(tmp_path))
+    assert code == 0, err
+    lines = (tmp_path / "results.jsonl").read_text().splitlines()
+    # The records say they were made by an older version, which these sources are declared to equal.
+    older = [json.dumps(dict(json.loads(line), model_version="0.0.9+before-the-move")) for line in lines]
+    (tmp_path / "results.jsonl").write_text("\n".join(older) + "\n")
+    monkeypatch.setattr(versioning, "EQUIVALENT", {versioning.source_version(): ("0.0.9+before-the-move", "x", "a test")})
+    monkeypatch.setattr(campaign, "model_version", versioning.model_version)
+    _clear_versions()
+    try:
+        code, out, err = run(capsys, *QUICK, "--jobs", "1", "--out", str(tmp_path))
+    finally:
+        _clear_versions()
+    assert code == 0 and f"0 runs to do ({len(lines)} already" in out and "older model" not in out
 
 
 def test_changed_model_reruns_and_reuse_stale_keeps(capsys, tmp_path, monkeypatch):

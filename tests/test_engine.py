@@ -7,7 +7,6 @@ import time
 import numpy as np
 import pytest
 
-from rtecl import layouts as L
 from rtecl import queues as Q
 from rtecl.engine import records as R
 from rtecl.accel import BuildParams, build
@@ -16,7 +15,6 @@ from rtecl.engine import EngineConfig, simulate
 from rtecl.engine.config import CPU_LAUNCH, GPU_LAUNCH
 from rtecl.engine.frame import ConservationError, machine_counters, run_frame
 from rtecl.engine.lru_reference import replay
-from rtecl.engine import launches as M
 from rtecl.engine.engine import Engine
 from rtecl.engine.launches import EngineStackOverflow
 from rtecl.host.ao import AOParams

@@ -15,7 +15,7 @@ from rtecl.errors import InputError
 from rtecl.procedural import BUILTIN_SCENES
 from rtecl.scene import Instance, Scene
 
-from test_builders import SCENES, _tri_box
+from test_builders import SCENES
 
 
 @pytest.fixture(params=sorted(SCENES))

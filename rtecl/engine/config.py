@@ -103,10 +103,13 @@ class EngineConfig:
                                     "takes 8 cycles, so off)")
     l1_node_kb: int = _field(32, "kB", "L1 node cache size (spec: 32 kB)")
     l1_node_ways: int = _field(4, "ways", "L1 node cache associativity (spec: 4)")
-    l1_node_line: int = _field(16, "bytes", "L1 node cache line size (spec: 16 B, one node)")
+    l1_node_line: int = _field(16, "bytes", "L1 node cache line size (spec: 16 B; a node spans "
+                               "one or more lines: 16 B bkd16, 32 B bkd and nbvh, 64 B cbvh, 80 B "
+                               "cwbvh, 112 B bvh4)")
     l1_vertex_kb: int = _field(32, "kB", "L1 vertex cache size (spec: 32 kB)")
     l1_vertex_ways: int = _field(4, "ways", "L1 vertex cache associativity (spec: 4)")
-    l1_vertex_line: int = _field(16, "bytes", "L1 vertex cache line size (spec: 16 B, one vertex)")
+    l1_vertex_line: int = _field(16, "bytes", "L1 vertex cache line size (spec: 16 B, one vertex, "
+                                 "index record or matrix row)")
     l2: bool = _field(False, "flag", "add the optional shared L2 between the L1s and memory "
                       "(spec: optional, off)")
     l2_kb: int = _field(1024, "kB", "L2 size (spec: 1 MB)")

@@ -54,7 +54,7 @@ COUNTERS = (
     Counter("node_fetches", "nodes", "nodes fetched through the L1 node cache"),
     Counter("geom_passes", "passes", "geometry unit passes (triangles and instances)"),
     Counter("instance_passes", "passes", "geometry passes that transformed rays into an instance"),
-    Counter("triangle_tests", "tests", "ray-triangle tests"),
+    Counter("triangle_tests", "tests", "ray-triangle intersection tests of the geometry units"),
     # caches
     *_cache("l1_node", "L1 node cache"),
     Counter("l1_node_bytes", "bytes", "bytes the L1 node cache delivered to the traversal unit"),

@@ -16,7 +16,7 @@ from rtecl.engine import records as R
 from rtecl.engine.engine import Engine
 from rtecl.engine.host_shading import HostShading, Spawned, needed
 from rtecl.engine.shading_ahead import ShadingAhead
-from rtecl.errors import InputError, InternalError
+from rtecl.errors import InternalError
 
 
 class ConservationError(InternalError):
