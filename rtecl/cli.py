@@ -1,6 +1,8 @@
 """The ``rtecl`` command line.
 
-Every command takes ``--device``; errors in the input are one line on stderr and exit status 2.
+Every command but ``devices`` takes ``--device``; errors in the input are one line on stderr and
+exit status 2. Defining the commands imports no registry, numpy nor OpenCL: their choices are
+looked up when a command's help or arguments need them (``LazyChoice``).
 """
 
 from __future__ import annotations
@@ -12,26 +14,45 @@ import sys
 from pathlib import Path
 
 import click
-import numpy as np
 
-from rtecl.accel import ACCELS, STRUCTURES, two_level_name
-from rtecl.accel.params import VERTEX_LAYOUTS
-from rtecl.config_options import FiniteFloat, config_overrides, engine_options
-from rtecl.engine.host_shading import SHADING
+from rtecl.config_options import FiniteFloat, LazyChoice, config_overrides, engine_options
 from rtecl.errors import InputError, RteclError
 from rtecl.outputs import check_output, check_output_folder, write_output, write_text
-from rtecl.host.shaders import SHADERS
-from rtecl.queues import SpawnWord
-from rtecl.study.runs import STUDIES
-
-#: Every structure, flat and two-level (a 2 suffix: bkd2 is the two-level B-KD tree).
-ACCEL_NAMES = tuple(ACCELS)
-
 
 #: More campaign workers than this per core only slow each other down.
 MAX_JOBS_PER_CORE = 4
 
-MAX_SPP = SpawnWord.MAX  # AOParams.MAX_SPP: a ray's spawn count is packed in 15 bits
+
+def accel_names() -> tuple[str, ...]:
+    """Every structure, flat and two-level (a 2 suffix: bkd2 is the two-level B-KD tree)."""
+    from rtecl.accel import ACCELS
+
+    return tuple(ACCELS)
+
+
+def _registry(module: str, name: str):
+    """A LazyChoice of the names of registry ``name`` in ``module``."""
+    import importlib
+
+    return LazyChoice(lambda: tuple(getattr(importlib.import_module(module), name)))
+
+
+class SppRange(click.IntRange):
+    """AO rays per pixel: 1 to SpawnWord.MAX (a ray's spawn count is packed in 15 bits), the
+    bound read from the record when first needed."""
+
+    def __init__(self):
+        super().__init__(1)
+
+    @property
+    def max(self):
+        from rtecl.queues import SpawnWord
+
+        return SpawnWord.MAX
+
+    @max.setter
+    def max(self, _):
+        pass
 
 
 def device_option(f):
@@ -56,7 +77,8 @@ def build_options(f):
 def format_options(f):
     """``--two-level`` and ``--vertex-layout``: what the functional commands build besides the
     structure's name."""
-    f = click.option("--vertex-layout", type=click.Choice(VERTEX_LAYOUTS), default="copies", show_default=True,
+    f = click.option("--vertex-layout", type=_registry("rtecl.accel.params", "VERTEX_LAYOUTS"), default="copies",
+                     show_default=True,
                      help="copies: 48 B triangle records with their own vertices; indexed: 16 B index "
                           "records and shared 16 B vertices.")(f)
     f = click.option("--two-level", is_flag=True,
@@ -68,9 +90,9 @@ def ao_frame_options(f):
     """Scene, structure, AO sampling and image size: what ``render`` and ``simulate`` share."""
     for opt in reversed([
         click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default)."),
-        click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True),
-        click.option("--spp", type=click.IntRange(1, MAX_SPP), default=16, show_default=True,
-                     help=f"AO rays per pixel (at most {MAX_SPP}: a ray's spawn count is packed in 15 bits)."),
+        click.option("--accel", type=LazyChoice(accel_names), default="bkd", show_default=True),
+        click.option("--spp", type=SppRange(), default=16, show_default=True,
+                     help="AO rays per pixel (a ray's spawn count is packed in 15 bits)."),
         click.option("--width", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
         click.option("--height", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
         click.option("--seed", type=click.IntRange(0, 2**64 - 1), default=0, show_default=True,
@@ -96,6 +118,8 @@ def _params(bins, leaf_size, vertex_layout="copies"):
 
 def _accel_name(accel, two_level):
     """``accel``, or with ``two_level`` its two-level variant."""
+    from rtecl.accel import STRUCTURES, two_level_name
+
     if two_level and accel not in STRUCTURES:
         raise InputError(f"--two-level: {accel!r} is two-level already (with --two-level give one of "
                          f"{', '.join(STRUCTURES)})")
@@ -148,7 +172,7 @@ def scene():
 
 @scene.command("info")
 @click.argument("name", required=False)
-@click.option("--accel", "accels", multiple=True, type=click.Choice(ACCEL_NAMES + ("all",)),
+@click.option("--accel", "accels", multiple=True, type=LazyChoice(lambda: accel_names() + ("all",)),
               default=("all",), show_default=True,
               help="Structures to build and describe (all: every structure, and its two-level variant "
                    "where the scene has shared meshes).")
@@ -165,6 +189,9 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_s
                vertex_layout, device):
     """Triangles, dropped triangles, bounds and, per structure, nodes, leaves, depth, bytes,
     SAH cost and build seconds. NAME: a built-in, a name in $RTECL_SCENES, or a file."""
+    import numpy as np
+
+    from rtecl.accel import STRUCTURES, two_level_name
     from rtecl.accel.treelets import PARTITIONS, partition
     from rtecl.accel.twolevel import shared_meshes
     from rtecl.catalog import load_scene
@@ -223,6 +250,8 @@ def _check_cache_dir(cache_dir):
 
 
 def _load_rays(path):
+    import numpy as np
+
     try:
         rays = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as e:  # EOFError: an empty file (click would abort on it)
@@ -236,7 +265,7 @@ def _load_rays(path):
 
 @cli.command()
 @click.option("--scene", "scene_name", default=None, help="Scene (default: the built-in default).")
-@click.option("--accel", type=click.Choice(ACCEL_NAMES), default="bkd", show_default=True)
+@click.option("--accel", type=LazyChoice(accel_names), default="bkd", show_default=True)
 @click.option("--rays", "rays_path", required=True, type=click.Path(dir_okay=False),
               help="float32 .npy of shape (N, 8): ox oy oz tmin dx dy dz tmax.")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
@@ -250,6 +279,8 @@ def _load_rays(path):
 def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf_size, cache_dir, two_level,
           vertex_layout, device):
     """Trace a ray file with the functional kernels (the stable external interface)."""
+    import numpy as np
+
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
     from rtecl.trace import Tracer
@@ -323,7 +354,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 
 @cli.command()
 @ao_frame_options
-@click.option("--shader", type=click.Choice(tuple(SHADERS)), default="tail", show_default=True,
+@click.option("--shader", type=_registry("rtecl.host.shaders", "SHADERS"), default="tail", show_default=True,
               help="Shader model: tail recursion or continuations (SPEC §4).")
 @click.option("--in-flight", type=click.IntRange(1), default=1, show_default=True,
               help="Continuations: AO rays a pixel has in flight at once.")
@@ -332,7 +363,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="TOML file of engine parameters (rtecl.engine.config.EngineConfig fields).")
 @engine_options
-@click.option("--shading", type=click.Choice(SHADING), default="ahead", show_default=True,
+@click.option("--shading", type=_registry("rtecl.engine.host_shading", "SHADING"), default="ahead", show_default=True,
               help="The shader makes its rays ahead from the functional primary hits where it can, "
                    "or as each result comes back (the same figures; ahead the engine does not stop "
                    "for the host).")
@@ -404,7 +435,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
 
 
 @cli.command()
-@click.option("--study", type=click.Choice(tuple(STUDIES)), default="design", show_default=True,
+@click.option("--study", type=_registry("rtecl.study.runs", "STUDIES"), default="design", show_default=True,
               help="design: SPEC §6's study; units: several units and finite memory bandwidth (SPEC §7); "
                    "formats: every node format with copied and indexed vertices (bytes per ray, hit rates, "
                    "traffic, throughput).")

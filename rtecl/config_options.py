@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable, Sequence
 
 import click
 
@@ -36,6 +37,24 @@ class FiniteFloat(click.FloatRange):
         return super().convert(rv, param, ctx)
 
 
+class LazyChoice(click.Choice):
+    """A Choice whose values come from their registry when first needed (a command's help or its
+    parsing), so that defining the command line imports no registry: ``rtecl --help`` loads
+    neither numpy nor OpenCL."""
+
+    def __init__(self, values: Callable[[], Sequence[str]]):
+        self._values = values
+        super().__init__((), case_sensitive=True)
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        return tuple(self._values())
+
+    @choices.setter
+    def choices(self, _):
+        pass  # click.Choice sets it on construction; the registry is the one source
+
+
 def flag(name: str) -> str:
     """The option of field ``name``: ``--mem-row-bytes``."""
     return "--" + name.replace("_", "-")
@@ -48,9 +67,8 @@ def _option(f: dataclasses.Field):
     help_ = f"{text[0].upper()}{text[1:]} [{unit}; {default}]"
     if f.type is bool:
         return click.option(f"{flag(f.name)}/--no-{flag(f.name)[2:]}", f.name, default=None, help=help_)
-    choices = EngineConfig.choices(f.name)
-    if choices is not None:
-        kind = click.Choice(choices)
+    if f.name in EngineConfig.CHOICE_FIELDS:
+        kind = LazyChoice(lambda name=f.name: EngineConfig.choices(name))
     elif f.type is int:
         low = minimum(f.name)
         kind = click.IntRange(low) if low is not None else click.INT

@@ -29,6 +29,10 @@ from rtecl.kernels import KERNEL_DIR
 from rtecl.opencl import icd
 from rtecl.opencl.probe import BUILD_OPTIONS, first_error, is_emulator, is_intel_cpu_runtime, is_pocl, probe
 
+# PyOpenCL reads this unguarded when its binary cache fails (a lock left by a killed process):
+# unset, the build dies with a KeyError; set empty, it warns and builds without the cache.
+os.environ.setdefault("PYOPENCL_CACHE_FAILURE_FATAL", "")
+
 
 def _install_hint() -> str:
     """What to install or set for a CPU device on this operating system and architecture."""

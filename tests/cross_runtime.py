@@ -195,7 +195,10 @@ class EmulatedPoCL:
             return (f"PoCL cannot build here ({probe(pocl[0]).reason}) and qemu-user is not installed (apt-get "
                     f"install qemu-user) to run it under emulation: it is compared with its record only")
         # Intel's runtime does not run under qemu: the child gets the loader as the user set it.
+        # Caches of its own (it may be killed mid-build if the session ends first), PoCL's kept
+        # where the session keeps it, so that a second session compiles nothing again.
         env = dict(icd.unregistered(os.environ), OPENBLAS_CORETYPE=EMULATED_CPU, RTECL_CACHE=str(folder / "cache"),
+                   XDG_CACHE_HOME=str(folder / "xdg"),
                    POCL_CACHE_DIR=os.environ.get("POCL_CACHE_DIR", str(folder / "pocl-cache")))
         env[icd.OPT_OUT] = "0"
         out, log = folder / "pocl.json", open(folder / "pocl.log", "w+")

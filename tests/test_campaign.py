@@ -290,7 +290,10 @@ def test_torn_last_line_is_dropped_and_a_damaged_line_refused(capsys, tmp_path):
 def test_sigkill_mid_campaign_then_resume_runs_each_once(tmp_path):
     path = tmp_path / "results.jsonl"
     cmd = [sys.executable, "-m", "rtecl.cli", *QUICK, "--jobs", "1", "--out", str(tmp_path)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # Caches of their own: a process killed while it holds a compiler cache's lock (PyOpenCL's,
+    # PoCL's) would leave the lock to every later build of the session.
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "xdg"), POCL_CACHE_DIR=str(tmp_path / "pocl"))
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     try:
         _wait_for(lambda: path.exists() and path.read_bytes().count(b"\n") >= 3, "three results", timeout=180)
     finally:
@@ -298,7 +301,7 @@ def test_sigkill_mid_campaign_then_resume_runs_each_once(tmp_path):
         proc.wait()
     kept = path.read_bytes().count(b"\n")
     assert 3 <= kept < 16, "the campaign finished before it could be killed"
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert done.returncode == 0, done.stderr
     assert f"{16 - kept} runs to do ({kept} already" in done.stdout
     assert len(_counters(tmp_path)) == 16 and len(_records(tmp_path)) == 16

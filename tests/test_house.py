@@ -107,12 +107,15 @@ def test_no_module_over_600_lines(name):
 
 
 def test_help_loads_no_opencl():
+    # `rtecl --help` defines every command and loads neither OpenCL nor numpy (it is fast); the
+    # configuration, the records, the counters and the report need no OpenCL either.
     code = ("import sys\nfrom rtecl.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('pyopencl', 'numpy') if m in sys.modules))\n"
             "import rtecl.engine.config, rtecl.engine.records, rtecl.engine.report, rtecl.engine.counters\n"
             "print('pyopencl' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip().splitlines()[-1] == "False"
+    assert done.stdout.strip().splitlines()[-2:] == ["[]", "False"], done.stdout
 
 
 def test_every_engine_parameter_has_a_flag():

@@ -4,7 +4,6 @@ import dataclasses
 import math
 from typing import ClassVar
 
-from rtecl.engine.records import PACKET  # the spec fixes the packet width: not a parameter
 from rtecl.errors import InputError
 
 try:
@@ -12,6 +11,9 @@ try:
 except ModuleNotFoundError:  # Python 3.10: setup.cfg installs tomli there
     import tomli as tomllib
 
+
+#: Rays per engine thread (SPEC §1.1): the spec fixes the packet width, so it is not a parameter.
+PACKET = 4
 
 CACHES = ("l1_node", "l1_vertex", "l2")
 
@@ -225,6 +227,9 @@ class EngineConfig:
         if not _pow2(lines // ways):
             raise InputError(f"engine config: {size} give {lines // ways} sets: the number of "
                              "sets must be a power of two")
+
+    #: The name parameters, whose values a registry defines (``choices``).
+    CHOICE_FIELDS: ClassVar[tuple[str, ...]] = ("scheduler", "treelet_partition", "treelet_crossing")
 
     @staticmethod
     def choices(name: str) -> tuple[str, ...] | None:

@@ -14,11 +14,10 @@ import enum
 
 import numpy as np
 
+from rtecl.engine.config import PACKET
 from rtecl.layouts import F4, HIT, RAY, RAY_PRE, U4, U8, record_dtype
 from rtecl.queues import QUEUE_RAY, RESULT
 
-#: Rays per engine thread (SPEC §1.1).
-PACKET = 4
 
 #: A stack entry of a 4-ray thread (36 B, SPEC §1.1): node ref, then near and far per ray.
 STACK_ENTRY = record_dtype([("ref", U4), ("near", F4, PACKET), ("far", F4, PACKET)], 36)
