@@ -120,7 +120,7 @@ def dump(values: dict[str, int]) -> str:
     for name, value in values.items():
         c = describe(name)
         what = c.description + (f" ({name[len(c.name):]})" if c.name.endswith("_") else "")
-        lines.append(f"{name:<{width}}  {value:>16,}  {c.unit:<13}  {what}")
+        lines.append(f"{name:<{width}}  {value:>26,}  {c.unit:<13}  {what}")  # 26: any 64-bit count
     return "\n".join(lines)
 
 
