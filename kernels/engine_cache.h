@@ -12,7 +12,7 @@ typedef enum { L1_NODE = 0, L1_VERTEX = 1 } L1Cache;
  *
  * Each way keeps its age, its rank in the set by last use (0: the most recent), so a set is
  * one 64 B line of this simulator's own memory with 4 ways where 64-bit stamps took two; the
- * ages start in way order (rtecl/engine/machine.py), the order a set's empty ways fill in.
+ * ages start in way order (rtecl/engine/engine.py), the order a set's empty ways fill in.
  * The loops over ways are unrolled (PoCL unrolls none of its own accord): a third fewer
  * instructions a lookup. */
 ALWAYS_INLINE __global CacheWay *cache_find(__global CacheWay *cache, uint sets, uint ways, uint line,

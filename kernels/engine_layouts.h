@@ -5,7 +5,7 @@
 #ifndef RTECL_ENGINE_LAYOUTS_H
 #define RTECL_ENGINE_LAYOUTS_H
 #ifndef PACKET
-#error "PACKET (rays per engine thread) comes from rtecl/engine/records.py (Engine._defines)"
+#error "PACKET (rays per engine thread) comes from rtecl/engine/config.py (Engine._defines)"
 #endif
 #if PACKET != 4
 #error "engine records are laid out for threads of 4 rays"
@@ -16,7 +16,7 @@
 typedef StackEntry EngineStackEntry;                                                  /* 36 B */
 
 #define QUEUE_RAY_ANY_HIT 1u
-/* SpawnWord (rtecl/engine/records.py): rays the shader stores for a result, if it hit, if it
+/* SpawnWord (rtecl/queues.py): rays the shader stores for a result, if it hit, if it
  * missed, and whether these are only bounds. */
 #define SPAWN_ON_HIT(w) ((w) & 0x7FFFu)
 #define SPAWN_ON_MISS(w) (((w) >> 15) & 0x7FFFu)

@@ -1,7 +1,7 @@
 /* The machine as the kernel sees it: UNITS ray traversal engines (SPEC §7), each with its
  * threads, traversal and geometry units, stacks, L1 caches and IO unit (a Unit), sharing the
  * L2, main memory and the ray queues (the Machine). Build-time parameters come from
- * rtecl/engine/machine.py (Engine._defines); counter indices C_<NAME> from
+ * rtecl/engine/engine.py (Engine._defines); counter indices C_<NAME> from
  * rtecl/engine/counters.py; the enumerations from rtecl/engine/records.py. */
 #ifndef RTECL_ENGINE_MACHINE_H
 #define RTECL_ENGINE_MACHINE_H
@@ -42,7 +42,7 @@ typedef struct {
     __global TreeletRay *pool;
     __global TreeletEntry *pool_stack;
     __global QueueChunk *chunks;
-    /* Rays prepared ahead (rtecl/engine/machine.py Engine.prepare): for ray id i below
+    /* Rays prepared ahead (rtecl/engine/launches.py Launches.prepare): for ray id i below
      * prepared_ids, spawn_first[i] is the first of the prepared records its result makes the
      * shader store (LIST_END: none prepared). */
     __global const uint *spawn_first;

@@ -62,9 +62,13 @@ def flag(name: str) -> str:
 
 def _option(f: dataclasses.Field):
     unit, text = f.metadata["unit"], f.metadata["help"]
-    default = f"default: {f.default:,}" if isinstance(f.default, int) and not isinstance(f.default, bool) else \
-        f"default: {'on' if f.default else 'off'}" if isinstance(f.default, bool) else f"default: {f.default}"
-    help_ = f"{text[0].upper()}{text[1:]} [{unit}; {default}]"
+    if isinstance(f.default, bool):
+        default = "on" if f.default else "off"
+    elif isinstance(f.default, int):
+        default = f"{f.default:,}"
+    else:
+        default = str(f.default)
+    help_ = f"{text[0].upper()}{text[1:]} [{unit}; default: {default}]"
     if f.type is bool:
         return click.option(f"{flag(f.name)}/--no-{flag(f.name)[2:]}", f.name, default=None, help=help_)
     if f.name in EngineConfig.CHOICE_FIELDS:

@@ -105,11 +105,12 @@ def default_device(devs: list[cl.Device]) -> cl.Device:
                       f"{_install_hint()}")
 
 
-def usable(report=None) -> list[int]:
+def usable(report=None, devs: list[cl.Device] | None = None) -> list[int]:
     """Indices (as ``rtecl devices`` numbers them) of the devices that build rtecl's kernels,
-    emulators left out; ``report`` (e.g. print) gets one line for each device that cannot."""
+    emulators left out; ``report`` (e.g. print) gets one line for each device that cannot.
+    ``devs``: the devices, if the caller has them (else ``all_devices()``)."""
     out = []
-    for i, d in enumerate(all_devices()):
+    for i, d in enumerate(all_devices() if devs is None else devs):
         found = probe(d)
         if found.ok and not is_emulator(d):
             out.append(i)
@@ -121,7 +122,7 @@ def usable(report=None) -> list[int]:
 
 def _working(devs: list[cl.Device]) -> str:
     """The devices that build, for an error message."""
-    ok = [f"{i}: {label(d)}" for i, d in enumerate(devs) if probe(d).ok and not is_emulator(d)]
+    ok = [f"{i}: {label(devs[i])}" for i in usable(devs=devs)]
     return "; ".join(ok) if ok else f"none ({_install_hint()})"
 
 
@@ -304,11 +305,22 @@ def runtime(spec: str | None = None) -> Runtime:
     return rt
 
 
+#: File descriptor 2 is the process's: engines made on several threads (rtecl.engine.bands) take
+#: turns to redirect it, so that none restores another's redirection.
+_STDERR_LOCK = threading.Lock()
+
+
 @contextlib.contextmanager
 def native_stderr():
     """Collect what native code writes to file descriptor 2 while the block runs: the list it
     yields holds the text afterwards. Python's own sys.stderr is flushed first, so nothing is
     reordered; the caller passes the text on or folds it into its error."""
+    with _STDERR_LOCK, _redirected_stderr() as said:
+        yield said
+
+
+@contextlib.contextmanager
+def _redirected_stderr():
     sys.stderr.flush()
     saved = os.dup(2)
     said: list[str] = []

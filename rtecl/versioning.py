@@ -59,7 +59,7 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
-    "0.1.0+3c72fa38859f": (
+    "0.1.0+a84b22df2c3c": (
         "0.1.0+7b31139e6d82", "130897a",
         "issues 10/16 (device choice, provenance, errors) and 11/16 (the house: modules moved and "
         "split, kernels reorganized): every counter, cycle, channel's bytes, latency histogram and "

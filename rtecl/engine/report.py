@@ -16,6 +16,11 @@ def _pct(num: int, den: int):
     return 100.0 * num / den if den else None
 
 
+def fill_bytes(c: dict[str, int]) -> int:
+    """Bytes filled from main memory: cache lines and stack spills."""
+    return c["mem_line_bytes"] + c["stack_spill_bytes"]
+
+
 def ray_traffic(c: dict[str, int], sizes: dict[str, int]) -> dict[str, int]:
     """Bytes of every record that crossed main memory through a queue (SPEC §5), by crossing:
     each at its counted size (``records.counted_sizes``), and one queue pointer written for
@@ -48,7 +53,7 @@ def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float,
     rays = c["rays_finished"]
     traffic = ray_traffic(c, sizes)
     ray_bytes = sum(traffic.values())
-    fill_bytes = c["mem_line_bytes"] + c["stack_spill_bytes"]
+    filled = fill_bytes(c)
     latency_sum = c["result_cycle_sum"] - c["store_cycle_sum"]
     thread_cycles = cfg.threads * cfg.units * cycles
     peak_bytes = cfg.mem_gbs * 1e9 * seconds
@@ -70,19 +75,19 @@ def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float,
         "ray_traffic": traffic,
         "ray_bw_gbs": gbs(ray_bytes),
         "ray_gb_per_frame": ray_bytes / 1e9,
-        "fill_bytes": fill_bytes,
-        "fill_bw_gbs": gbs(fill_bytes),
-        "fill_gb_per_frame": fill_bytes / 1e9,
-        "mem_bw_gbs": gbs(fill_bytes + ray_bytes),
+        "fill_bytes": filled,
+        "fill_bw_gbs": gbs(filled),
+        "fill_gb_per_frame": filled / 1e9,
+        "mem_bw_gbs": gbs(filled + ray_bytes),
         # SPEC §5's reading of the published memory column: fills per second plus ray GB per frame.
-        "mem_bw_published_reading": gbs(fill_bytes) + ray_bytes / 1e9 if seconds else None,
+        "mem_bw_published_reading": gbs(filled) + ray_bytes / 1e9 if seconds else None,
         "latency_cycles": latency_sum / rays if rays else None,
         # Little's law: rays in the system on average = latency x throughput.
         "rays_in_flight_mean": latency_sum / cycles if cycles else None,
         "crossings_per_ray": c["treelet_rays_loaded"] / rays if rays and cfg.treelets else None,
         "units": cfg.units,
         # Main memory (SPEC §7): what it moved against its peak, and what a fill waited.
-        "dram_utilisation": (fill_bytes + ray_bytes) / peak_bytes if peak_bytes else None,
+        "dram_utilisation": (filled + ray_bytes) / peak_bytes if peak_bytes else None,
         "mem_latency_mean": c["mem_latency_sum"] / c["mem_lines"] if c["mem_lines"] else None,
         "mem_queue_cycles": c["mem_queue_cycles"],
         "mem_queue_mean": c["mem_queue_cycles"] / c["mem_lines"] if c["mem_lines"] else None,
@@ -210,7 +215,7 @@ def per_ray(rec: dict, what: str) -> float | None:
     and stack spills); None without finished rays."""
     c = rec["counters"]
     nbytes = {"l1_node": c["l1_node_bytes"], "l1_vertex": c["l1_vertex_bytes"],
-              "fill": c["mem_line_bytes"] + c["stack_spill_bytes"]}[what]
+              "fill": fill_bytes(c)}[what]
     return nbytes / c["rays_finished"] if c["rays_finished"] else None
 
 
