@@ -55,7 +55,7 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, __local 
         }
         regs->trav_free = now + busy;
         COUNT(unit, TRAV_BUSY_CYCLES) += busy;
-        w->n_mem += (uint)((thread->flags & TF_MEMWAIT) != 0) - (uint)(was != 0);
+        w->n_mem[WAIT_TRAV] += (uint)((thread->flags & TF_MEMWAIT) != 0) - (uint)(was != 0);
         wait_for(w, thread, i, WAIT_TRAV);
     }
     if (due & PHASE_GEOM_DUE) {
@@ -68,7 +68,8 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, __local 
             return stop;
         }
         regs->geom_free = now + busy;
-        w->n_mem += (uint)((thread->flags & TF_MEMWAIT) != 0) - (uint)(was != 0);
+        COUNT(unit, GEOM_BUSY_CYCLES) += busy;
+        w->n_mem[WAIT_GEOM] += (uint)((thread->flags & TF_MEMWAIT) != 0) - (uint)(was != 0);
         wait_for(w, thread, i, WAIT_GEOM);
     }
     return 0u;
@@ -155,15 +156,16 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
         }
         if (next == NEVER) { stop = ENGINE_STOP_IDLE; break; }
         const ulong until = MIN(next, max_cycle);
-        /* Cycles [now, until) in which a unit issues nothing, by cause: some thread waiting for
-         * a cache fill first, else idle threads that find no ray, else other (pipeline latency). */
+        /* Cycles [now, until) in which a unit's traversal or geometry unit issues nothing, by
+         * cause: one of the threads that go on in it waiting for memory first, else idle
+         * threads that find no ray, else other (pipeline latency, the other unit). */
         for (uint u = 0; u < UNITS; ++u) {
             UnitState *regs = units[u].regs;
-            const uint cause = waiting[u].n_mem ? 0u : (waiting[u].n_idle && queue_empty) ? 1u : 2u;
+            const uint other = (waiting[u].n_idle && queue_empty) ? 1u : 2u;
             const ulong trav_idle = until > MAX(now, regs->trav_free) ? until - MAX(now, regs->trav_free) : 0;
             const ulong geom_idle = until > MAX(now, regs->geom_free) ? until - MAX(now, regs->geom_free) : 0;
-            units[u].counters[C_TRAV_IDLE_MEM + cause] += trav_idle;
-            units[u].counters[C_GEOM_IDLE_MEM + cause] += geom_idle;
+            units[u].counters[C_TRAV_IDLE_MEM + (waiting[u].n_mem[WAIT_TRAV] ? 0u : other)] += trav_idle;
+            units[u].counters[C_GEOM_IDLE_MEM + (waiting[u].n_mem[WAIT_GEOM] ? 0u : other)] += geom_idle;
             regs->trav_free = MAX(regs->trav_free, until);
             regs->geom_free = MAX(regs->geom_free, until);
         }

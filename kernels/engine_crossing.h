@@ -45,6 +45,7 @@ ALWAYS_INLINE void load_from_treelet(const Machine *machine, const Unit *unit, _
                                      __global EngineThread *thread, int tid, uint t, ulong now)
 {
     const uint n = MIN(4u, machine->queues[t].size);
+    record_event(machine, EVENT_LOAD, t);  /* the whole load sequence, for the reference model */
     __global const TreeletEntry *top[4];
     uint run[4];
     ulong arrived = now;
@@ -52,7 +53,7 @@ ALWAYS_INLINE void load_from_treelet(const Machine *machine, const Unit *unit, _
         empty_lane(thread, k);
         run[k] = 0u;
         if (k >= n) continue;
-        const uint slot = treelet_queue_pop(machine, unit, state, t, now);
+        const uint slot = treelet_queue_pop(machine, unit, state, t);
         __global TreeletRay *rec = machine->pool + slot;
         const uint sp = rec->sp;
         __global TreeletEntry *entries = record_stack(machine, slot);
@@ -97,6 +98,7 @@ ALWAYS_INLINE void load_from_treelet(const Machine *machine, const Unit *unit, _
     }
     COUNT(unit, RAYS_LOADED) += n;
     COUNT(unit, THREADS_LOADED)++;
+    pointer_update(machine, QUEUE_POINTERS + 2u * t * POINTER_BYTES, now);  /* the queue's head */
     treelet_queue_changed(machine, state, t);
     thread_begin(thread, n, t, MAX(now + IO_LAT, arrived));
     __global StackEntry *stack = thread_stack(unit, tid);
@@ -137,7 +139,9 @@ ALWAYS_INLINE void lane_leave(const Unit *unit, __global EngineThread *thread, i
 }
 
 /* Record `slot` gets lane k's ray and hit and a stack of `depth` entries, of which those from
- * `written` up are new, and joins the queue of the treelet of its top entry. */
+ * `written` up are new, and joins the queue of the treelet of its top entry: of the treelet
+ * holding it when it is an inner node, else (a leaf or an instance, which every treelet may
+ * visit: a run cut at its limit can leave one on top) of the thread's treelet, where it was. */
 ALWAYS_INLINE void store_record(const Machine *machine, const Unit *unit, __local EngineState *state,
                                 __global const EngineThread *thread, uint k, uint slot, uint written,
                                 uint depth, ulong now)
@@ -152,8 +156,9 @@ ALWAYS_INLINE void store_record(const Machine *machine, const Unit *unit, __loca
     COUNT(unit, TREELET_ENTRIES_STORED) += depth - written;
     COUNT(unit, MAX_RECORD_DEPTH) = MAX(COUNT(unit, MAX_RECORD_DEPTH), (ulong)depth);
     record_transfer(machine, slot, written, depth, 1, now);
-    treelet_queue_push(machine, unit, state, treelet_of(machine, state, REF_INDEX(record_stack(machine, slot)[depth - 1u].ref)),
-                       slot, now);
+    const uint top = record_stack(machine, slot)[depth - 1u].ref;
+    treelet_queue_push(machine, unit, state,
+                       REF_KIND(top) == REF_INNER ? treelet_of(machine, state, REF_INDEX(top)) : thread->treelet, slot, now);
 }
 
 #if !CROSSING_DEFER

@@ -11,38 +11,39 @@
 #include "engine_cache.h"
 #include "engine_crossing.h"
 
-/* Three 16 B requests through the L1 vertex cache (vertices or an instance's matrix rows); the
- * cycle all three are there. */
-ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, const uint addr[3], ulong now)
+/* The 16 B line requests of a geometry pass through the L1 vertex cache (vertices, index
+ * records or an instance's matrix rows), from the pass's k-th request on: the cycle all are
+ * there (at the earliest when the last is accepted). */
+ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, const uint *addr, uint n, ulong now, uint *k)
 {
     ulong ready = now;
-    for (uint k = 0; k < 3; ++k) {
-        const ulong r = l1_request(machine, unit, L1_VERTEX, addr[k], now);  /* MAX evaluates twice */
+    for (uint i = 0; i < n; ++i) {
+        const ulong r = l1_request(machine, unit, L1_VERTEX, addr[i], now, (*k)++);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
-    COUNT(unit, L1_VERTEX_BYTES) += 3u * (uint)sizeof(Vertex);  /* a vertex and a matrix row are 16 B alike */
+    COUNT(unit, L1_VERTEX_BYTES) += n * (uint)sizeof(Vertex);  /* a vertex, an index record and a matrix row are 16 B alike */
     return ready;
 }
 
-/* A geometry issue whose rows are not all there: the thread leaves the unit until `ready`,
- * having used only the issue cycle. 0 if they are there. */
-ALWAYS_INLINE int geom_miss(const Unit *unit, __global EngineThread *thread, ulong ready, ulong now)
+/* A geometry issue whose lines are not all there when its last request is accepted (its k
+ * requests): the thread leaves the unit until `ready`, having held it for the issue. 0 if they
+ * are there. */
+ALWAYS_INLINE int geom_miss(const Unit *unit, __global EngineThread *thread, ulong ready, ulong now, uint k)
 {
-    if (ready <= now) return 0;
+    if (ready <= port_cycle(now, k - 1u)) return 0;
     thread->flags |= TF_FETCHED | TF_MEMWAIT;
     thread->ready = ready;
     COUNT(unit, TC_GEOM_MEM) += ready - now;
-    COUNT(unit, GEOM_IDLE_MEM)++;
     return 1;
 }
 
-ALWAYS_INLINE uint geom_done(const Unit *unit, __global EngineThread *thread, ulong now, uint busy)
+/* A pass whose first test issues at `now` and last at `last` is done: the thread's results are
+ * there a latency after the last. */
+ALWAYS_INLINE void geom_done(const Unit *unit, __global EngineThread *thread, ulong now, ulong last, uint passes)
 {
-    COUNT(unit, GEOM_PASSES)++;
-    COUNT(unit, GEOM_BUSY_CYCLES) += busy;
-    thread->ready = now + GEOM_LAT;
-    COUNT(unit, TC_GEOM_PIPE) += GEOM_LAT;
-    return busy;
+    COUNT(unit, GEOM_PASSES) += passes;
+    thread->ready = last + GEOM_LAT;
+    COUNT(unit, TC_GEOM_PIPE) += thread->ready - now;
 }
 
 /* Two-level: the matrix rows of the instance the thread's leaf places transform its rays into
@@ -56,8 +57,14 @@ ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, __loc
     const uint index = REF_INDEX(thread->ref);
     const uint base = image_header(machine->image)->inst_offset + index * (uint)sizeof(Instance);
     const uint rows[3] = {base, base + 16u, base + 32u};
-    if (!(thread->flags & TF_FETCHED) && geom_miss(unit, thread, fetch_rows(machine, unit, rows, now), now)) return 1u;
+    uint k = 0u;
+    ulong at = now;  /* when the pass's last request is accepted */
+    if (!(thread->flags & TF_FETCHED)) {
+        if (geom_miss(unit, thread, fetch_rows(machine, unit, rows, 3u, now, &k), now, k)) return port_cycles(k);
+        at = port_cycle(now, k - 1u);
+    }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
+    ulong spilled = now;
     __global const Instance *inst = image_instance(machine->image, index);
 #if TREELETS
     float near[4], far[4];
@@ -80,7 +87,7 @@ ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, __loc
         *status = PASS_STACK_OVERFLOW;
         return 1u;
     }
-    if (thread->sp >= STACK_ENTRIES) COUNT(unit, STACK_SPILL_BYTES) += sizeof(StackEntry);
+    if (thread->sp >= STACK_ENTRIES) spilled = spill_transfer(machine, unit, tid, thread->sp, thread->sp + 1u, 0, now);
     thread_stack(unit, tid)[thread->sp++] = exit_entry();
     for (int i = 0; i < 4; ++i) {
         thread->pre[i] = ray_prepare(instance_ray(inst, thread->ray[i]));
@@ -90,12 +97,18 @@ ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, __loc
     thread->state = REF_KIND(thread->ref) == REF_INNER ? THREAD_TRAV : THREAD_GEOM;
 #endif
     COUNT(unit, INSTANCE_PASSES)++;
-    return geom_done(unit, thread, now, GEOM_CYCLES);
+    geom_done(unit, thread, now, at, 1u);
+    thread->ready = MAX(thread->ready, spilled);
+    return MAX(GEOM_CYCLES, k ? port_cycles(k) : 0u);
 }
 
-/* One geometry pass of thread `tid`: one triangle of its leaf for all 4 rays, or an instance.
- * Returns the cycles the unit is occupied: GEOM_CYCLES (or 2 per active ray with
- * GEOM_SKIP_MASKED), 1 after a miss (the issue cycle); *status: a PASS_* code. */
+/* One geometry pass of thread `tid`: its leaf's k triangles for all 4 rays, or an instance.
+ * The unit is pipelined: the k triangle tests issue back to back, each holding it GEOM_CYCLES
+ * cycles (or 2 per active ray with GEOM_SKIP_MASKED, plus GEOM_INDEX_CYCLES when indexed), and
+ * the thread's results are there a latency after the last. Every vertex of the leaf is asked
+ * for at the pass's issue (the next triangles' fetches overlap the first's tests), and a test
+ * issues only once all are there. Returns the cycles the unit is held: the tests, or after a
+ * miss the issue of its requests; *status: a PASS_* code. */
 ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, __local EngineState *state,
                              __global EngineThread *thread, int tid, ulong now, uint *status)
 {
@@ -110,49 +123,51 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, __local E
     if (REF_KIND(thread->ref) == REF_INSTANCE) return instance_pass(machine, unit, state, thread, tid, now, status);
     uint first, count;
     accel_leaf(thread->ref, &first, &count);
-    const uint index = first + thread->leaf_k;
+    uint k = 0u;
+    ulong at = now;  /* when the pass's last request is accepted */
     if (!(thread->flags & TF_FETCHED)) {
+        uint addr[3 * MAX_LEAF_TRIANGLES];
 #if GEOM_INDEX_FETCH
         if (!(thread->flags & TF_INDEXED)) {
-            const ulong r = l1_request(machine, unit, L1_VERTEX, geom_index_addr(machine->image, index), now);
-            COUNT(unit, L1_VERTEX_BYTES) += sizeof(TriIndex);
+            for (uint t = 0; t < count; ++t) addr[t] = geom_index_addr(machine->image, first + t);
+            const ulong r = fetch_rows(machine, unit, addr, count, now, &k);
             thread->flags |= TF_INDEXED;
-            if (geom_miss(unit, thread, r, now)) {
-                thread->flags &= ~TF_FETCHED;  /* the index record only: the vertices are still to fetch */
-                return 1u;
+            if (geom_miss(unit, thread, r, now, k)) {
+                thread->flags &= ~TF_FETCHED;  /* the index records only: the vertices are still to fetch */
+                return port_cycles(k);
             }
         }
 #endif
-        uint addr[3];
-        geom_vertex_addrs(machine->image, index, addr);
-        if (geom_miss(unit, thread, fetch_rows(machine, unit, addr, now), now)) return 1u;
+        for (uint t = 0; t < count; ++t) geom_vertex_addrs(machine->image, first + t, addr + 3u * t);
+        if (geom_miss(unit, thread, fetch_rows(machine, unit, addr, 3u * count, now, &k), now, k)) return port_cycles(k);
+        at = port_cycle(now, k - 1u);
     }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT | TF_INDEXED);
-    uint busy = GEOM_CYCLES;
+    uint per = GEOM_CYCLES;
 #if GEOM_SKIP_MASKED
-    busy = 0u;
-    for (int i = 0; i < 4; ++i) busy += thread->near[i] <= thread->far[i] ? GEOM_CYCLES_PER_RAY : 0u;
-    busy = MAX(busy, 1u);
+    per = 0u;
+    for (int i = 0; i < 4; ++i) per += thread->near[i] <= thread->far[i] ? GEOM_CYCLES_PER_RAY : 0u;
+    per = MAX(per, 1u);
 #endif
-    busy += GEOM_INDEX_FETCH * GEOM_INDEX_CYCLES;
-    __global const float *vert[3];
-    const int file_prim = tri_load(machine->image, index, vert);
-    for (int i = 0; i < 4; ++i) {
-        if (!(thread->near[i] <= thread->far[i])) continue;
-        float t, u, v;
-        COUNT(unit, TRIANGLE_TESTS)++;
-        const uint base = thread->inst[i] ? image_instance(machine->image, thread->inst[i] - 1u)->prim_base : 0u;
-        const int prim = (int)base + file_prim;
-        if (triangle_test(thread->pre + i, vert[0], vert[1], vert[2], thread->tmin[i], MIN(thread->tmax[i], thread->best_t[i]), &t, &u, &v) &&
-            hit_better(t, prim, thread->best_t[i], thread->hit[i].prim)) {
-            thread->hit[i] = (Hit){t, prim, u, v};
-            thread->best_t[i] = t;
-            thread->far[i] = far_to_hit(thread->far[i], t);
+    per += GEOM_INDEX_FETCH * GEOM_INDEX_CYCLES;
+    for (uint t = 0; t < count; ++t) {
+        __global const float *vert[3];
+        const int file_prim = tri_load(machine->image, first + t, vert);
+        for (int i = 0; i < 4; ++i) {
+            if (!(thread->near[i] <= thread->far[i])) continue;
+            float th, u, v;
+            COUNT(unit, TRIANGLE_TESTS)++;
+            const uint base = thread->inst[i] ? image_instance(machine->image, thread->inst[i] - 1u)->prim_base : 0u;
+            const int prim = (int)base + file_prim;
+            if (triangle_test(thread->pre + i, vert[0], vert[1], vert[2], thread->tmin[i], MIN(thread->tmax[i], thread->best_t[i]), &th, &u, &v) &&
+                hit_better(th, prim, thread->best_t[i], thread->hit[i].prim)) {
+                thread->hit[i] = (Hit){th, prim, u, v};
+                thread->best_t[i] = th;
+                thread->far[i] = far_to_hit(thread->far[i], th);
+            }
         }
     }
-    geom_done(unit, thread, now, busy);
-    if (++thread->leaf_k < count) return busy;  /* the leaf's next triangle */
-    thread->leaf_k = 0;
+    geom_done(unit, thread, now, MAX(now + (ulong)(count - 1u) * per, at), count);
     int all_done = 1;
     for (int i = 0; i < 4; ++i) {
         /* An occlusion ray is done at its first hit. */
@@ -162,7 +177,7 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, __local E
     }
     thread->state = all_done ? THREAD_DONE : THREAD_TRAV;
     if (!all_done) thread->flags |= TF_POP;
-    return busy;
+    return MAX(count * per, k ? port_cycles(k) : 0u);
 }
 
 #endif

@@ -14,6 +14,9 @@ ALWAYS_INLINE void load_from_input(const Machine *machine, const Unit *unit, __l
                                    __global EngineThread *thread, ulong now)
 {
     const uint n = MIN(4u, input_queue_size(state));
+#if TREELETS
+    record_event(machine, EVENT_LOAD, 0u);  /* a load from the root treelet's queue (load_from_treelet) */
+#endif
     float near[4], far[4];
     for (uint k = 0; k < 4; ++k) {
         const QueueRay q = machine->ring[(state->ring_head + (k < n ? k : 0u)) % state->ring_slots];
@@ -72,8 +75,10 @@ ALWAYS_INLINE void write_result(const Machine *machine, const Unit *unit, __loca
 {
     const uint at = RESULTS_BASE + (uint)(state->res_written++ % RESULT_SLOTS) * RESULT_BYTES;
     const uint w = thread->spawn[k];
-    memory_transfer(machine, at, RESULT_BYTES + POINTER_BYTES, now);  /* the IO unit's store */
-    memory_transfer(machine, at, RESULT_BYTES + POINTER_BYTES, now);  /* the shader's read */
+    memory_transfer(machine, at, RESULT_BYTES, now);  /* the IO unit's store, at the result queue's tail */
+    pointer_update(machine, RESULT_POINTERS + POINTER_BYTES, now);
+    memory_transfer(machine, at, RESULT_BYTES, now);  /* the shader's read, from its head */
+    pointer_update(machine, RESULT_POINTERS, now);
     COUNT(unit, RAYS_FINISHED)++;
     COUNT(unit, RESULT_CYCLE_SUM) += now;
     const uint n = thread->hit[k].prim >= 0 ? SPAWN_ON_HIT(w) : SPAWN_ON_MISS(w);

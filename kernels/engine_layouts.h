@@ -36,7 +36,7 @@ typedef struct { uint tag; uint age; ulong ready; } CacheWay;                   
 #define TF_INDEXED 16u  /* vertex layout INDEXED: the triangle's index record has arrived */
 typedef struct {
     ulong ready; ulong since; uint state; uint flags; uint ref; uint sp;
-    uint leaf_k; uint nrays; uint treelet; uint pad;
+    uint nrays; uint treelet; uint pad[2];
     uint id[4]; uint rflags[4]; uint spawn[4]; uint lane_state[4];
     uint slot[4]; uint lane_sp[4]; uint inst[4];
     float tmin[4]; float tmax[4]; float near[4]; float far[4]; float best_t[4]; Hit hit[4];
@@ -54,7 +54,8 @@ typedef struct {
 } EngineState;                                                                        /* 128 B */
 
 typedef struct { ulong trav_free; ulong geom_free; ulong io_free; uint active; uint pad; } UnitState; /* 32 B */
-typedef struct { ulong free_fp; ulong bytes; uint open_row; uint pad; } MemoryChannel; /* 24 B */
+typedef struct { ulong start[CALENDAR_SLOTS + 1]; ulong end[CALENDAR_SLOTS + 1]; uint used; uint pad; } Calendar; /* 280 B */
+typedef struct { Calendar calendar; ulong bytes; uint open_row; uint pad; } MemoryChannel;                       /* 296 B */
 
 typedef struct { uint ref; float near; float far; uint inst; } TreeletEntry;          /* 16 B */
 #define LIST_END 0xFFFFFFFFu

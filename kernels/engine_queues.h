@@ -26,10 +26,12 @@ ALWAYS_INLINE uint ring_addr(const __local EngineState *state, ulong k)
     return RING_BASE + (uint)(k % state->ring_slots) * QUEUE_RAY_BYTES;
 }
 
-/* The shader's store of ray k crosses memory when it enters the queue. */
+/* The shader's store of ray k crosses memory when it enters the queue, and moves the queue's
+ * tail pointer (the head pointer is at RING_POINTERS, the tail after it). */
 ALWAYS_INLINE void shader_store(const Machine *machine, const __local EngineState *state, ulong k, ulong at)
 {
-    memory_transfer(machine, ring_addr(state, k), QUEUE_RAY_BYTES + POINTER_BYTES, at);
+    memory_transfer(machine, ring_addr(state, k), QUEUE_RAY_BYTES, at);
+    pointer_update(machine, RING_POINTERS + POINTER_BYTES, at);
 }
 
 /* Waiting stores enter the queue while it has room. */
@@ -55,7 +57,7 @@ ALWAYS_INLINE ulong input_queue_take(const Machine *machine, const Unit *unit, _
         const ulong r = memory_transfer(machine, ring_addr(state, state->ring_head + i), QUEUE_RAY_BYTES, now);
         ready = MAX(ready, r);
     }
-    memory_transfer(machine, RING_POINTERS, n * POINTER_BYTES, now);
+    pointer_update(machine, RING_POINTERS, now);
     state->ring_head += n;
     COUNT(unit, INPUT_RAYS_LOADED) += n;
     input_queue_admit(machine, state);
@@ -229,7 +231,7 @@ ALWAYS_INLINE void treelet_queue_push(const Machine *machine, const Unit *unit, 
     state->queued++;
     treelet_queue_changed(machine, state, t);
     COUNT(unit, TREELET_RAYS_STORED)++;
-    memory_transfer(machine, QUEUE_POINTERS + t * 2u * POINTER_BYTES, POINTER_BYTES, now);
+    pointer_update(machine, QUEUE_POINTERS + (2u * t + 1u) * POINTER_BYTES, now);  /* its tail */
 }
 
 /* How far behind the head a pop has the CPU fetch a record's header, and its stack's top
@@ -238,9 +240,9 @@ ALWAYS_INLINE void treelet_queue_push(const Machine *machine, const Unit *unit, 
 #define AHEAD_STACK 4u
 #define AHEAD_ENTRIES 4u
 
-/* The record at the head of treelet t's queue leaves it, for `unit`. */
-ALWAYS_INLINE uint treelet_queue_pop(const Machine *machine, const Unit *unit, __local EngineState *state, uint t,
-                                     ulong now)
+/* The record at the head of treelet t's queue leaves it, for `unit` (the load that takes it
+ * moves the head pointer once for all its records: load_from_treelet). */
+ALWAYS_INLINE uint treelet_queue_pop(const Machine *machine, const Unit *unit, __local EngineState *state, uint t)
 {
     __global TreeletQueue *q = machine->queues + t;
     const uint c = CHUNK_OF(q->head), slot = machine->chunks[c].slot[CHUNK_INDEX(q->head)];
@@ -266,7 +268,6 @@ ALWAYS_INLINE uint treelet_queue_pop(const Machine *machine, const Unit *unit, _
 #endif
     state->queued--;
     COUNT(unit, TREELET_RAYS_LOADED)++;
-    memory_transfer(machine, QUEUE_POINTERS + t * 2u * POINTER_BYTES, POINTER_BYTES, now);
     return slot;
 }
 

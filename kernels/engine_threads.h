@@ -23,7 +23,8 @@ ALWAYS_INLINE void tree_set(Tournament node, int i, ulong key) { tournament_set(
 
 typedef struct {
     Tournament tree[WAIT_KINDS];
-    uint n_idle, n_mem;  /* idle threads; threads waiting for a cache fill */
+    uint n_idle;
+    uint n_mem[2];  /* threads waiting for memory to go on in the traversal (WAIT_TRAV) or geometry unit */
 } Waiting;
 
 ALWAYS_INLINE uint wait_kind(uint state)
@@ -53,13 +54,13 @@ ALWAYS_INLINE void wait_for(Waiting *w, __global const EngineThread *thread, int
  * state: a launch may resume any engine). */
 ALWAYS_INLINE void build_trees(Waiting *w, __global const EngineThread *threads)
 {
-    w->n_idle = w->n_mem = 0u;
+    w->n_idle = w->n_mem[WAIT_TRAV] = w->n_mem[WAIT_GEOM] = 0u;
     for (uint k = 0; k < WAIT_KINDS; ++k)
         for (uint i = 0; i < TREE_LEAVES; ++i) w->tree[k][TREE_LEAVES + i] = TOURNAMENT_EMPTY;
     for (int i = 0; i < THREADS; ++i) {
         w->tree[wait_kind(threads[i].state)][TREE_LEAVES + i] = wait_key(threads + i, i);
         w->n_idle += threads[i].state == THREAD_IDLE;
-        w->n_mem += (threads[i].flags & TF_MEMWAIT) != 0;
+        if (threads[i].flags & TF_MEMWAIT) w->n_mem[wait_kind(threads[i].state)]++;
     }
     for (uint k = 0; k < WAIT_KINDS; ++k) tournament_build(w->tree[k], THREAD_INDEX_BITS);
 }
@@ -78,7 +79,6 @@ ALWAYS_INLINE void empty_lane(__global EngineThread *thread, uint k)
 ALWAYS_INLINE void thread_begin(__global EngineThread *thread, uint n, uint treelet, ulong ready)
 {
     thread->sp = 0u;
-    thread->leaf_k = 0u;
     thread->flags = 0u;
     thread->nrays = n;
     thread->treelet = treelet;

@@ -7,13 +7,15 @@
 #include "engine_cache.h"
 #include "engine_crossing.h"
 
-/* Fetch a node through the L1 node cache, every line it spans; the cycle all are there. */
-ALWAYS_INLINE ulong fetch_node(const Machine *machine, const Unit *unit, uint ref, ulong now)
+/* Fetch a node through the L1 node cache, every line it spans: the cycle all are there; *k:
+ * the line requests made. */
+ALWAYS_INLINE ulong fetch_node(const Machine *machine, const Unit *unit, uint ref, ulong now, uint *k)
 {
     const uint addr = image_header(machine->image)->node_offset + REF_INDEX(ref) * (uint)sizeof(AccelNode);
     ulong ready = now;
+    *k = 0u;
     for (uint line = addr >> L1N_SHIFT; line <= (addr + (uint)sizeof(AccelNode) - 1u) >> L1N_SHIFT; ++line) {
-        const ulong r = l1_request(machine, unit, L1_NODE, line << L1N_SHIFT, now);  /* MAX evaluates twice */
+        const ulong r = l1_request(machine, unit, L1_NODE, line << L1N_SHIFT, now, (*k)++);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
     COUNT(unit, NODE_FETCHES)++;
@@ -31,7 +33,10 @@ ALWAYS_INLINE void save_interval(__global EngineThread *thread, uint ref, int sp
 
 /* One traversal pass of thread `tid` at `now`; *busy: the cycles it holds the issue slot.
  * Returns PASS_OK, or why the launch must stop (the thread is then as it was, except for an
- * overflow, which ends the simulation). */
+ * overflow, which ends the simulation). A node fetched in the pass is tested once the L1 has
+ * accepted its last line request (L1_PORTS a cycle), and the pass holds the issue slot until
+ * then. Stack entries beyond STACK_ENTRIES live in main memory (STACK_SPILL): popping them
+ * sends the thread away until they are read, pushing them holds its result until written. */
 ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local EngineState *state,
                              __global EngineThread *thread, int tid, ulong now, uint *busy)
 {
@@ -46,16 +51,18 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local E
     for (int i = 0; i < 4; ++i) { near[i] = thread->near[i]; far[i] = thread->far[i]; best_t[i] = thread->best_t[i]; }
     uint ref = thread->ref;
     int sp = (int)thread->sp;
+    if (!(thread->flags & TF_FETCHED)) thread->flags &= ~TF_MEMWAIT;  /* back from reading spilled entries */
+    ulong tested = now;  /* when the node test can start */
+    uint lines = 0u;
     if (!(thread->flags & TF_FETCHED)) {
         if (thread->flags & TF_POP) {
+            const int sp0 = sp;
             for (;;) {
-                const int sp0 = sp;
                 const int more = stack_pop(stack, &sp, best_t, &ref, near, far);
-                COUNT(unit, STACK_SPILL_BYTES) += (ulong)MAX(0, sp0 - MAX(sp, STACK_ENTRIES)) * sizeof(StackEntry);
                 if (!more) {  /* empty stack: the rays are finished, the IO unit writes them now */
                     thread->sp = 0;
                     thread->state = THREAD_DONE;
-                    thread->ready = now;
+                    thread->ready = sp0 > STACK_ENTRIES ? spill_transfer(machine, unit, tid, STACK_ENTRIES, (uint)sp0, 1, now) : now;
                     return PASS_OK;
                 }
 #if TREELETS && !CROSSING_DEFER
@@ -67,6 +74,14 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local E
 #endif
             }
             thread->flags &= ~TF_POP;
+            if (sp0 > MAX(sp, STACK_ENTRIES)) {  /* the popped entries were spilled: read them first */
+                const ulong r = spill_transfer(machine, unit, tid, (uint)MAX(sp, STACK_ENTRIES), (uint)sp0, 1, now);
+                thread->flags |= TF_MEMWAIT;
+                thread->ready = r;
+                COUNT(unit, TC_TRAV_MEM) += r - now;
+                save_interval(thread, ref, sp, near, far);
+                return PASS_OK;
+            }
         }
         if (REF_KIND(ref) == REF_EXIT) {  /* out of a bottom tree: the rays in world space */
             for (int i = 0; i < 4; ++i) { thread->pre[i] = ray_prepare(thread->ray[i]); thread->inst[i] = 0u; }
@@ -75,8 +90,10 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local E
         } else if (REF_KIND(ref) != REF_INNER) {  /* a leaf or an instance: on to geometry */
             thread->state = THREAD_GEOM;
         } else {
-            const ulong r = fetch_node(machine, unit, ref, now);
-            if (r > now) {  /* a miss: leave the pipeline, come back when the lines are in */
+            const ulong r = fetch_node(machine, unit, ref, now, &lines);
+            tested = port_cycle(now, lines - 1u);
+            *busy = port_cycles(lines);
+            if (r > tested) {  /* a miss: leave the pipeline, come back when the lines are in */
                 thread->flags |= TF_FETCHED | TF_MEMWAIT;
                 thread->ready = r;
                 COUNT(unit, TC_TRAV_MEM) += r - now;
@@ -92,7 +109,7 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local E
         }
     }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
-    *busy = NODE_CYCLES;
+    *busy = MAX(NODE_CYCLES, lines ? port_cycles(lines) : 0u);
     StackEntry pushed[ACCEL_MAX_CHILDREN - 1];
     const int n_children = accel_step(machine->image, thread->pre, &ref, near, far, pushed);
     int n_push = MAX(n_children - 1, 0), go = n_children > 0;
@@ -125,15 +142,17 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local E
         go = 0;
     }
 #endif
+    const int sp_pushed = sp;
     for (int k = 0; k < n_push; ++k) {
         if (sp >= STACK_CAP || (!STACK_SPILL && sp >= STACK_ENTRIES)) {
             save_interval(thread, ref, sp, near, far);
             return PASS_STACK_OVERFLOW;
         }
-        if (sp >= STACK_ENTRIES) COUNT(unit, STACK_SPILL_BYTES) += sizeof(StackEntry);
         stack[sp++] = pushed[k];
         COUNT(unit, MAX_STACK_DEPTH) = MAX(COUNT(unit, MAX_STACK_DEPTH), (ulong)sp);
     }
+    const ulong spilled = sp > MAX(sp_pushed, STACK_ENTRIES)
+        ? spill_transfer(machine, unit, tid, (uint)MAX(sp_pushed, STACK_ENTRIES), (uint)sp, 0, now) : now;
 #if TREELETS && !CROSSING_DEFER
     if (go && outside_treelet(machine, thread->treelet, ref)) {  /* the next node is in another treelet */
         if (stop_lanes(machine, unit, state, thread, tid, (uint)sp, ref, near, far, LANE_SPACE, now)) return PASS_RAY_STACK_OVERFLOW;
@@ -142,8 +161,8 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local E
 #endif
     if (!go) thread->flags |= TF_POP;
     thread->state = (go && REF_KIND(ref) != REF_INNER) ? THREAD_GEOM : THREAD_TRAV;
-    thread->ready = now + TRAV_LAT;
-    COUNT(unit, TC_TRAV_PIPE) += TRAV_LAT;
+    thread->ready = MAX(tested + TRAV_LAT, spilled);
+    COUNT(unit, TC_TRAV_PIPE) += thread->ready - now;
     save_interval(thread, ref, sp, near, far);
     return PASS_OK;
 }

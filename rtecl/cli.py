@@ -372,6 +372,10 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
                    "simulated by an engine of its own, as many at once as the host has cores, and "
                    "merge their figures as if one engine had run them one after another from cold "
                    "caches (rtecl.engine.bands; the image and the rays stay exact). 1 is the exact model.")
+@click.option("--model", type=_registry("rtecl.engine.simulation", "MODELS"), default="opencl", show_default=True,
+              help="opencl: the cycle-level OpenCL engine; reference: the plain Python reference model "
+                   "that checks it counter for counter (rtecl.refmodel; no device; frames of up to "
+                   "12,000 rays, about a minute).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
               help="Write the record (figures, raw counters, config) as JSON.")
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
@@ -382,7 +386,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @format_options
 @device_option
 def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, batch, config_path,
-             shading, parts, json_path, image_path, stats_path, bins, leaf_size, cache_dir, two_level,
+             shading, parts, model, json_path, image_path, stats_path, bins, leaf_size, cache_dir, two_level,
              vertex_layout, device, **engine):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
     import dataclasses
@@ -404,22 +408,26 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     _check_cache_dir(cache_dir)
     cfg = EngineConfig.from_toml(config_path) if config_path else EngineConfig()
     cfg = cfg.replace(**config_overrides(engine))
-    rt = runtime(device)
+    rt = runtime(device) if model == "opencl" else None
     sc = load_scene(scene_name)
     cam = camera_for(sc)
     cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
     if shader == "continuation" and in_flight > spp:
         raise InputError(f"--in-flight {in_flight}: expected at most --spp ({spp}), the AO rays a pixel has")
     check_frame(cam.width, cam.height, spp, batch, parts)
+    if model == "reference":  # before the build: a frame too large for it is refused at once
+        from rtecl.engine.limits import check_reference_frame
+
+        check_reference_frame(cam.width, cam.height, spp)
     img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     ao = AOParams(spp=spp, length=ao_length, seed=seed)
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,
-                 shading=shading, parts=parts)
+                 shading=shading, parts=parts, model=model)
     rec = result.record
     click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {_accel_name(accel, two_level)}, "
                f"{vertex_layout} vertices, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
                f"treelets {'on' if cfg.treelets else 'off'}, {cfg.units} unit{'s' if cfg.units > 1 else ''}, "
-               f"{cam.width}x{cam.height}x{spp} on {rt.label}")
+               f"{cam.width}x{cam.height}x{spp} on {rt.label if rt else 'the reference model'}")
     if rec["approximate"]:
         click.echo(f"APPROXIMATE: {parts} bands simulated apart and merged (--parts; the image and the rays "
                    f"are exact, the other figures not: see README)")

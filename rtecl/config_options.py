@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 
 import click
 
-from rtecl.engine.config import EngineConfig, minimum, positive
+from rtecl.engine.config import POWER_OF_TWO, UNLIMITED, EngineConfig, minimum, positive
 
 #: Flags that set several fields at once: flag -> (fields, type, help).
 ALIASES = {
@@ -55,6 +55,44 @@ class LazyChoice(click.Choice):
         pass  # click.Choice sets it on construction; the registry is the one source
 
 
+class Rate(click.ParamType):
+    """A positive whole number, or ``unlimited`` (None)."""
+
+    name = "integer or unlimited"
+
+    def __init__(self, unit: str):
+        self.unit = unit
+
+    def convert(self, value, param, ctx):
+        if value is None or value == "unlimited":
+            return value  # EngineConfig takes "unlimited" (None would mean: not given)
+        try:
+            n = int(value)
+        except (TypeError, ValueError):
+            n = 0
+        if n < 1 or str(value).strip() != str(n):
+            self.fail(f"{value!r}: expected a positive whole number of {self.unit}, or unlimited", param, ctx)
+        return n
+
+
+class PowerOfTwo(click.ParamType):
+    """A whole number that is a power of two, at least ``low``."""
+
+    name = "power of two"
+
+    def __init__(self, low: int):
+        self.low = low
+
+    def convert(self, value, param, ctx):
+        try:
+            n = int(value)
+        except (TypeError, ValueError):
+            n = 0
+        if n < self.low or n & (n - 1) or str(value).strip() != str(n):
+            self.fail(f"{value!r}: expected a power of two, at least {self.low}", param, ctx)
+        return n
+
+
 def flag(name: str) -> str:
     """The option of field ``name``: ``--mem-row-bytes``."""
     return "--" + name.replace("_", "-")
@@ -62,7 +100,9 @@ def flag(name: str) -> str:
 
 def _option(f: dataclasses.Field):
     unit, text = f.metadata["unit"], f.metadata["help"]
-    if isinstance(f.default, bool):
+    if f.name in UNLIMITED:
+        default = "unlimited"
+    elif isinstance(f.default, bool):
         default = "on" if f.default else "off"
     elif isinstance(f.default, int):
         default = f"{f.default:,}"
@@ -71,8 +111,12 @@ def _option(f: dataclasses.Field):
     help_ = f"{text[0].upper()}{text[1:]} [{unit}; default: {default}]"
     if f.type is bool:
         return click.option(f"{flag(f.name)}/--no-{flag(f.name)[2:]}", f.name, default=None, help=help_)
-    if f.name in EngineConfig.CHOICE_FIELDS:
+    if f.name in UNLIMITED:
+        kind = Rate(UNLIMITED[f.name])
+    elif f.name in EngineConfig.CHOICE_FIELDS:
         kind = LazyChoice(lambda name=f.name: EngineConfig.choices(name))
+    elif f.name in POWER_OF_TWO:
+        kind = PowerOfTwo(minimum(f.name) or 1)
     elif f.type is int:
         low = minimum(f.name)
         kind = click.IntRange(low) if low is not None else click.INT

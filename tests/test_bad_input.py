@@ -1,7 +1,12 @@
 """Bad input on the command line: one line naming the option or file and what is expected, exit
 status 2, and (for outputs) before any work."""
 
+import errno
+import json
 import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -92,16 +97,80 @@ def test_outputs_are_checked_before_any_work(capsys, tmp_path):
     assert f"--cache-dir {a_file / 'c' / 'builds'}: {a_file} is a file, expected a folder" in line
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_read_only_folder(capsys, tmp_path):
+@pytest.fixture
+def read_only_folder(tmp_path):
+    """A folder nobody may write into: mode 555, or (root ignores modes, and CI runs as root) a
+    read-only tmpfs mounted there."""
     ro = tmp_path / "ro"
     ro.mkdir()
-    ro.chmod(0o555)
-    try:
-        line = _error(capsys, "simulate", "--scene", "no_such_scene", "--json", str(ro / "x.json"))
-        assert line.endswith(f"the folder {ro} is not writable")
-    finally:
+    if os.geteuid() != 0:
+        ro.chmod(0o555)
+        yield ro
         ro.chmod(0o755)
+        return
+    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)],
+                           capture_output=True, text=True) if shutil.which("mount") else None
+    if mount is None or mount.returncode:
+        pytest.skip("root writes into any folder of a writable filesystem, and a read-only tmpfs could "
+                    f"not be mounted: {mount.stderr.strip() if mount else 'no mount command'} "
+                    "(test_file_too_large_names_the_file_and_keeps_the_figures runs as root anyway)")
+    try:
+        yield ro
+    finally:
+        subprocess.run(["umount", str(ro)], check=True)
+
+
+def test_read_only_folder(capsys, read_only_folder):
+    ro = read_only_folder
+    line = _error(capsys, "simulate", "--scene", "no_such_scene", "--json", str(ro / "x.json"))
+    assert line.endswith(f"the folder {ro} is not writable")
+    assert not (ro / "x.json").exists()
+
+
+# A child process whose files may not grow past a limit (RLIMIT_FSIZE binds root too): it runs
+# the command once unlimited (warming every cache, so nothing but the output is written after),
+# then caps file sizes at half the output it wrote and runs the command again. SIGXFSZ ignored,
+# the write fails with EFBIG instead of the signal killing the process.
+_FILE_TOO_LARGE = """
+import os, resource, signal, sys
+from rtecl.cli import main
+
+def cli(args):
+    try:
+        main(args)
+    except SystemExit as e:
+        return e.code
+    return 0
+
+warm, out, args = sys.argv[1], sys.argv[2], sys.argv[3:]
+assert cli(args + ["--json", warm]) == 0
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+limit = os.path.getsize(warm) // 2
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+print("=== limited", flush=True)
+print("=== limited", file=sys.stderr, flush=True)
+sys.exit(cli(args + ["--json", out]))
+"""
+
+
+def test_file_too_large_names_the_file_and_keeps_the_figures(tmp_path):
+    warm, out = tmp_path / "warm.json", tmp_path / "out.json"
+    child = subprocess.run([sys.executable, "-c", _FILE_TOO_LARGE, str(warm), str(out), "simulate", *FRAME],
+                           capture_output=True, text=True, timeout=600)
+    assert child.returncode == 2, child.stderr
+    first, _, limited = child.stdout.partition("=== limited\n")
+    err = child.stderr.partition("=== limited\n")[2]
+    errors = [part for line in err.splitlines() for part in line.split("\r") if part.startswith("rtecl: error:")]
+    assert len(errors) == 1 and "Traceback" not in err and err.rstrip().endswith(errors[0]), err
+    assert errors[0] == f"rtecl: error: --json {out}: cannot write: {os.strerror(errno.EFBIG)}"
+    # Nothing lost: the limited run printed every figure before its write failed, the same
+    # figures as the unlimited run (host timings aside).
+    def figures(text):
+        return [line for line in text.splitlines() if line.strip() and not line.startswith(("host seconds", "simulated "))]
+    assert "throughput [Mrays/s]" in limited and figures(limited) == figures(first)
+    record = json.loads(warm.read_text())
+    for name in ("rays", "cycles"):
+        assert [name, f"{record[name]:,}"] in [line.split() for line in limited.splitlines()]
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
@@ -130,6 +199,18 @@ def test_disk_full_names_the_file(capsys, tmp_path):
     (("--cache-dir", "/dev/null/c"), "--cache-dir /dev/null/c/builds: /dev/null is a file, expected a folder"),
     (("--config", "/no/such.toml"), "/no/such.toml: cannot read"),
     (("--units", "0"), "'--units': 0 is not in the range x>=1"),
+    (("--model", "rtl"), "Invalid value for '--model': 'rtl' is not one of 'opencl', 'reference'"),
+    (("--model", "reference", "--width", "512", "--height", "512", "--spp", "16"),
+     "--model reference: --width 512 --height 512 --spp 16 is 4,456,448 rays, more than the 12,000 it runs in "
+     "about a minute (e.g. --width 26 --height 26 at --spp 16)"),
+    (("--model", "reference", "--parts", "2"), "--parts 2: the reference model runs the exact frame only"),
+    (("--model", "reference", "--scene", "foliage:0.02", "--two-level", "--treelets"),
+     "reference model: treelets on a two-level image are not modelled (option treelets)"),
+    (("--l1-ports", "0"), "Invalid value for '--l1-ports': '0': expected a positive whole number of line "
+                          "requests per cycle, or unlimited"),
+    (("--l2-ports", "-1"), "Invalid value for '--l2-ports': '-1': expected a positive whole number"),
+    (("--l2-banks", "3"), "Invalid value for '--l2-banks': '3': expected a power of two, at least 1"),
+    (("--l1-node-line", "48"), "Invalid value for '--l1-node-line': '48': expected a power of two"),
 ])
 def test_simulate_options(capsys, args, expected):
     assert expected in _error(capsys, "simulate", *FRAME, *args)

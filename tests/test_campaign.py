@@ -146,11 +146,23 @@ def test_key_holds_every_input():
         campaign.run_inputs(r, sc.digest(), cam, AOParams(spp=2, seed=1), params, r.config.as_dict()),
         campaign.run_inputs(r, sc.digest(), cam, AOParams(spp=2, length=0.2), params, r.config.as_dict()),
         campaign.run_inputs(r, sc.digest(), cam, ao, BuildParams(bins=16), r.config.as_dict()),
-        campaign.run_inputs(r, sc.digest(), cam, ao, params, dict(r.config.as_dict(), l1_kb=64)),
+        # A real EngineConfig field (the CLI's --l1-kb is only an alias setting both L1 sizes),
+        # through EngineConfig, which refuses a name it does not have.
+        campaign.run_inputs(r, sc.digest(), cam, ao, params, r.config.replace(l1_node_kb=64).as_dict()),
         campaign.run_inputs(dataclasses.replace(r, shader="tail"), sc.digest(), cam, ao, params, r.config.as_dict()),
     ]
     keys = {campaign.run_key(v) for v in variants}
     assert len(keys) == len(variants) and base not in keys
+    assert variants[5]["engine"]["l1_node_kb"] == 64 != r.config.l1_node_kb
+    # A run of the study that sets the field: its task's key is the variant's, and the engine
+    # configuration it runs (the record's "config", which execute() hashes) has the field set.
+    bigger = dataclasses.replace(r, options=tuple(dict(r.options, l1_node_kb=64).items()))
+    assert bigger.config.l1_node_kb == 64 and bigger.config.as_dict() == variants[5]["engine"]
+    assert campaign.plan(bigger, sc, False, 2, None).key == campaign.run_key(variants[5])
+    task = campaign.plan(bigger, sc, True, 1, None)
+    rec = campaign.execute(task)
+    assert rec["config"]["l1_node_kb"] == 64 and rec["config"]["l1_vertex_kb"] == r.config.l1_vertex_kb
+    assert rec["key"] == task.key != campaign.plan(r, sc, True, 1, None).key
 
 
 def test_model_version_follows_the_model_sources(tmp_path, monkeypatch):

@@ -3,6 +3,7 @@ LRU model on recorded request traces, and timings worked out by hand from the sp
 
 import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,9 +83,13 @@ def test_hits_equal_functional_kernels(rt, accel, vertex_layout):
     c = frame.counters
     assert c["trav_busy_cycles"] == c["trav_passes"]
     # The geometry unit: 8 cycles a triangle (SPEC §1.3), one more to issue an indexed
-    # triangle's vertex fetches after its index record; four requests instead of three.
+    # triangle's vertex fetches after its index record; four requests instead of three. An
+    # issue whose fetch misses holds it a cycle too: with fills that take no time nothing
+    # misses, and the tests are all it does.
     indexed = vertex_layout == "indexed"
-    assert c["geom_busy_cycles"] == c["geom_passes"] * (8 + indexed)
+    instant = engine_trace(Engine(img, rt, EngineConfig(mem_latency=0)), rays, any_hit)[1].counters
+    assert instant["geom_busy_cycles"] == instant["geom_passes"] * (8 + indexed) == c["geom_passes"] * (8 + indexed)
+    assert c["geom_busy_cycles"] > c["geom_passes"] * (8 + indexed)
     assert c["l1_vertex_access"] == c["geom_passes"] * (3 + indexed)
     assert c["l1_vertex_bytes"] == c["geom_passes"] * (48 + 16 * indexed)
     if not indexed:
@@ -165,17 +170,17 @@ def test_cycle_counts_worked_out_by_hand(rt, l2):
     res, f = engine_trace(eng, _down(0.25), False)
     assert res["hit"]["prim"][0] == 0 and res["cycle"][0] == lat + trav + lat + geom
     assert f.counters["result_cycle_sum"] - f.counters["store_cycle_sum"] == lat + trav + lat + geom
+    assert f.cycles == lat + trav + lat + geom
     # Warm: the same path again hits everywhere. The ray arrives in the cycle in which the last
-    # ray's final pop used the traversal unit, so it issues one cycle later.
-    t0 = eng.now
-    res, _ = engine_trace(eng, _down(0.5), False)
-    assert res["hit"]["prim"][0] == 0 and res["cycle"][0] - t0 == 1 + trav + geom
+    # ray's final pop used the traversal unit, so it issues one cycle later. A frame's cycles
+    # run from its first store to its last result, whatever the engine ran before.
+    res, f = engine_trace(eng, _down(0.5), False)
+    assert res["hit"]["prim"][0] == 0 and f.cycles == 1 + trav + geom
     # Triangle B: root lines hit; its first vertex shares a 64 B L2 line with A's record (an L2
     # hit), the other two are in the next L2 line (a miss to memory); without L2 all miss.
-    t0 = eng.now
-    res, _ = engine_trace(eng, _down(3.25), False)
+    res, f = engine_trace(eng, _down(3.25), False)
     assert res["hit"]["prim"][0] == 1
-    assert res["cycle"][0] - t0 == 1 + trav + (cfg.l2_latency + cfg.mem_latency if l2 else cfg.mem_latency) + geom
+    assert f.cycles == 1 + trav + (cfg.l2_latency + cfg.mem_latency if l2 else cfg.mem_latency) + geom
 
 
 @pytest.mark.parametrize("l2", [False, True])
@@ -191,13 +196,131 @@ def test_indexed_vertices_cycle_counts_worked_out_by_hand(rt, l2):
     assert res["hit"]["prim"][0] == 0 and res["cycle"][0] == lat + trav + lat + lat + geom
     c = f.counters
     assert (c["l1_vertex_access"], c["l1_vertex_miss"], c["l1_vertex_bytes"]) == (4, 4, 64)
-    # The unit issued twice for the misses (the index record, then the vertices) and held the
-    # triangle 8 + 1 cycles: the dependent fetch's issue cycle.
-    assert c["geom_busy_cycles"] == 8 + 1 and c["geom_passes"] == 1
+    # The unit issued twice for the misses (the index record, then the vertices: a cycle each,
+    # busy as any issue is) and held the triangle 8 + 1 cycles: the dependent fetch's issue cycle.
+    assert c["geom_busy_cycles"] == 1 + 1 + 8 + 1 and c["geom_passes"] == 1
     # Warm: everything hits; the dependent fetch costs the unit its cycle, not the ray latency.
-    t0 = eng.now
-    res, _ = engine_trace(eng, _down(0.5), False)
-    assert res["hit"]["prim"][0] == 0 and res["cycle"][0] - t0 == 1 + trav + geom
+    res, f = engine_trace(eng, _down(0.5), False)
+    assert res["hit"]["prim"][0] == 0 and f.cycles == 1 + trav + geom
+
+
+def _three_in_a_leaf():
+    # Three copies of one triangle (no split can pay for itself) and a fourth far away: the
+    # child-BVH's root has two leaves, one of the three copies.
+    t = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    tris = [t, t, t, [[5, 0, 0], [6, 0, 0], [5, 1, 0]]]
+    return Scene("three", "test", np.array(tris, np.float32), np.arange(4, dtype=np.int32), 4, 0)
+
+
+def test_a_leaf_streams_through_the_pipelined_geometry_unit_by_hand(rt):
+    img = build(_three_in_a_leaf(), "cbvh")
+    assert len(img.nodes) == 1
+    cfg = EngineConfig()
+    eng = Engine(img, rt, cfg)
+    lat, trav, geom, per = cfg.mem_latency, cfg.trav_latency, cfg.geom_latency, 4 * cfg.geom_cycles_per_ray
+    # Cold: the root misses (600) and is tested (14); the leaf's 9 vertex requests all miss and
+    # arrive together 600 later; then its three tests issue back to back, 8 cycles each (2 per
+    # ray), and the results are there one latency after the last: 614 + 600 + 2 x 8 + 36 = 1266
+    # (a fetch and a latency per triangle would make it 614 + 3 x (600 + 36) = 2522).
+    res, f = engine_trace(eng, _down(0.25), False)
+    assert res["hit"]["prim"][0] == 0
+    assert f.cycles == lat + trav + lat + 2 * per + geom == 1266
+    c = f.counters
+    assert c["geom_passes"] == 3 and c["triangle_tests"] == 3 and c["l1_vertex_access"] == 9
+    # The unit was held a cycle for the issue that missed, then 3 x 8 for the tests.
+    assert c["geom_busy_cycles"] == 1 + 3 * per
+    # Warm: everything hits: 1 + 14 + 2 x 8 + 36.
+    res, f = engine_trace(eng, _down(0.5), False)
+    assert res["hit"]["prim"][0] == 0 and f.cycles == 1 + trav + 2 * per + geom
+
+
+def test_l1_ports_by_hand(rt):
+    # One line request per cycle per L1. Warm, the two-triangle ray of
+    # test_cycle_counts_worked_out_by_hand took 1 + 14 + 36 cycles; now the root's two 16 B lines
+    # are accepted at t and t + 1, so its test waits a cycle, and the three vertex requests at
+    # t', t' + 1, t' + 2, so the triangle test waits two: 51 + 1 + 2.
+    eng = Engine(build(_two_triangles(), "bkd"), rt, EngineConfig(l1_ports=1))
+    engine_trace(eng, _down(0.25), False)
+    _, f = engine_trace(eng, _down(0.5), False)
+    assert f.cycles == 1 + 14 + 36 + 1 + 2
+    assert f.counters["l1_node_port_wait"] == 1 and f.counters["l1_vertex_port_wait"] == 0 + 1 + 2
+    # The passes held their units until their last request was accepted: 2 cycles of traversal
+    # for the node (its test is 1), 3 of geometry are within the test's 8.
+    assert f.counters["trav_busy_cycles"] == 2 + 1  # the node, the final pop
+
+
+@pytest.mark.parametrize("banks, b_extra, b_wait", [(1, 1, 1 + 2), (2, 0, 1)])
+def test_l2_banks_and_ports_by_hand(rt, banks, b_extra, b_wait):
+    # One access per cycle per L2 bank. Cold: the root's two L1 misses reach the L2 at 0 and
+    # 1 (a wait of 1), the triangle's three at t, t + 1, t + 2 (waits 1 + 2): 4 in all; the
+    # later ones merge with the first's fill, so the ray's time does not change.
+    cfg = EngineConfig(l2=True, l2_ports=1, l2_banks=banks)
+    eng = Engine(build(_two_triangles(), "bkd"), rt, cfg)
+    lat, trav, geom = cfg.l2_latency + cfg.mem_latency, cfg.trav_latency, cfg.geom_latency
+    _, f = engine_trace(eng, _down(0.25), False)
+    if banks == 1:
+        assert f.counters["l2_bank_wait"] == 1 + 1 + 2 and f.cycles == lat + trav + lat + geom
+    engine_trace(eng, _down(0.5), False)
+    # Triangle B: its first vertex hits in the L2 (the line A's record shares), the other two
+    # miss into the next L2 line. With one bank the second waits a cycle for it, so its fill is
+    # asked for a cycle later: the ray takes one cycle more than with unlimited ports. With two
+    # banks (by line) the second line is in the other bank: no wait for the miss, only the
+    # third request (a merge) waits.
+    res, f = engine_trace(eng, _down(3.25), False)
+    assert res["hit"]["prim"][0] == 1
+    assert f.cycles == 1 + trav + lat + b_extra + geom
+    assert f.counters["l2_bank_wait"] == b_wait
+
+
+def _three_walls():
+    # Walls x = 0, 2, 4 facing a ray from x = 5 along -x: the B-KD tree needs two levels of
+    # splits, so the ray's traversal pushes two far children.
+    walls = [[[x, -1, -1], [x, 1, -1], [x, 0, 1]] for x in (0.0, 2.0, 4.0)]
+    return Scene("walls", "test", np.array(walls, np.float32), np.arange(3, dtype=np.int32), 3, 0)
+
+
+def test_stack_spills_are_booked_and_delay_the_thread_by_hand(rt):
+    img = build(_three_walls(), "bkd")
+    ray = np.array([[5.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, np.inf]], np.float32)
+    base = engine_trace(Engine(img, rt, EngineConfig(stack_entries=2)), ray, False)[1]
+    assert base.counters["max_stack_depth"] == 2 and base.counters["stack_spill_bytes"] == 0
+    # With one on-chip entry the second push goes to memory (36 B written, which with unlimited
+    # bandwidth costs no time) and the pop that reaches it reads it back (36 B): the thread
+    # waits one memory latency.
+    res, f = engine_trace(Engine(img, rt, EngineConfig(stack_entries=1, stack_spill=True)), ray, False)
+    assert res["hit"]["prim"][0] == 2
+    assert f.counters["stack_spill_bytes"] == 2 * 36
+    assert f.cycles == base.cycles + EngineConfig().mem_latency
+    # Under finite bandwidth (16 GB/s: 8 B a cycle) both cross the channel: the write's 4.5
+    # cycles end within the traversal latency, and the read, on an idle channel, starts at once,
+    # so the thread again waits exactly one latency; the channel moved 72 B more.
+    slow = EngineConfig(stack_entries=1, stack_spill=True, mem_gbs=16.0)
+    res, g = engine_trace(Engine(img, rt, slow), ray, False)
+    nospill = engine_trace(Engine(img, rt, EngineConfig(stack_entries=2, mem_gbs=16.0)), ray, False)[1]
+    assert g.counters["stack_spill_bytes"] == 72 and g.cycles == nospill.cycles + slow.mem_latency
+    assert g.channel_bytes.sum() == nospill.channel_bytes.sum() + 72
+
+
+def test_a_cold_frame_counts_as_on_a_new_engine(rt):
+    sc = BUILTIN_SCENES["room"](0.02)
+    img = build(sc, "bkd")
+    rays = random_rays(sc, 300, 1)
+    cfg = EngineConfig(l2=True, mem_row_bytes=2048, mem_gbs=20.0)
+    fresh = engine_trace(Engine(img, rt, cfg), rays, False)[1]
+    eng = Engine(img, rt, cfg)
+    engine_trace(eng, random_rays(sc, 300, 2), False)
+    warm = engine_trace(eng, rays, False)[1]
+    cold = run_frame(eng, RayList(rays, np.zeros(len(rays), bool)), caches="cold")
+    # The same, its time shifted: the sums of absolute store and result cycles move with it.
+    shift = eng.now - cold.cycles - 0
+    absolute = ("store_cycle_sum", "result_cycle_sum")
+    assert {k: v for k, v in cold.counters.items() if k not in absolute} == \
+        {k: v for k, v in fresh.counters.items() if k not in absolute}
+    assert cold.cycles == fresh.cycles
+    assert [cold.counters[k] - fresh.counters[k] for k in absolute] == [len(rays) * shift] * 2
+    assert list(cold.channel_bytes) == list(fresh.channel_bytes)
+    # Warm caches left by the frame before serve some of its lines.
+    assert warm.counters["l1_node_hit"] > fresh.counters["l1_node_hit"] and warm.cycles < fresh.cycles
 
 
 def test_workload_that_fits_in_l1_misses_each_line_once(rt):
@@ -501,9 +624,13 @@ def test_finished_occlusion_rays_leave_their_packet(rt):
     rays = random_rays(sc, 4000, 8)
     _, closest = engine_trace(Engine(img, rt), rays, False)
     _, occl = engine_trace(Engine(img, rt), rays, True)
-    # (Before the fix the occlusion packets did 3% more of both.)
-    assert occl.counters["node_fetches"] < 0.95 * closest.counters["node_fetches"]
-    assert occl.counters["triangle_tests"] < 0.9 * closest.counters["triangle_tests"]
+    # How much less depends on the scene and the rays, so no margin is a property of the model;
+    # what the fix guarantees is the direction: a ray's occlusion trace is a prefix of its
+    # closest-hit trace (the same order and interval up to its first hit, where it stops), and
+    # once it leaves its packet it takes no part in the packet's later fetches and tests. Before the fix
+    # the occlusion packets did 3% more of both, so strictly fewer catches it.
+    assert occl.counters["node_fetches"] < closest.counters["node_fetches"]
+    assert occl.counters["triangle_tests"] < closest.counters["triangle_tests"]
 
 
 def test_spawn_words_come_back_with_results_and_the_host_owes_what_the_engine_counted(rt):
@@ -543,4 +670,48 @@ def test_host_memory_is_kept_for_reuse_and_in_small_pages():
     took = keep_host_memory()
     if platform.libc_ver()[0] == "glibc":
         assert took
-    assert np._core.multiarray._get_madvise_hugepage() is False
+    # Small pages, seen as the kernel sees them (numpy has no public getter for its huge-page
+    # request, and its private one moved between 1.x and 2.x): a 64 MB array of a process that
+    # asks numpy for huge pages (NUMPY_MADVISE_HUGEPAGE=1) lies in a mapping advised for them
+    # (VmFlags "hg" in /proc/self/smaps); after keep_host_memory() it does not.
+    if not Path("/proc/self/smaps").exists():
+        pytest.skip("no /proc/self/smaps to read a mapping's flags from (not Linux)")
+    asked, kept = (_huge_page_flag(keep) for keep in (False, True))
+    if not asked:
+        pytest.skip("numpy's huge-page request leaves no 'hg' flag here (a kernel without transparent huge pages)")
+    assert not kept
+
+
+_HUGE_PAGE_FLAG = """
+import sys
+import numpy as np
+if sys.argv[1] == "keep":
+    from rtecl.hostmem import keep_host_memory
+    keep_host_memory()
+a = np.empty(64 << 20, np.uint8)
+a.fill(1)
+middle = a.ctypes.data + a.nbytes // 2  # numpy advises from the array's first page boundary on
+inside = False
+for line in open("/proc/self/smaps"):
+    fields = line.split()
+    if not fields[0].endswith(":"):  # a mapping's first line: its address range
+        low, high = (int(x, 16) for x in fields[0].split("-"))
+        inside = low <= middle < high
+    elif inside and fields[0] == "VmFlags:":
+        print("hg" in fields[1:])
+        break
+"""
+
+
+def _huge_page_flag(keep: bool) -> bool:
+    """Whether a fresh 64 MB array lies in a mapping advised for huge pages, in a child process
+    that asks numpy for them and (``keep``) then calls keep_host_memory()."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMPY_MADVISE_HUGEPAGE="1")
+    out = subprocess.run([sys.executable, "-c", _HUGE_PAGE_FLAG, "keep" if keep else "numpy"], env=env,
+                         capture_output=True, text=True, check=True).stdout.split()
+    assert out in (["True"], ["False"]), out
+    return out == ["True"]

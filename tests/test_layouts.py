@@ -21,7 +21,7 @@ def _device_layout(rt, struct, dtype):
         for i, f in enumerate(fields)
     ]
     src = '#include "engine_layouts.h"\n__kernel void k(__global uint *out) {\n' + "\n".join(lines) + "\n}\n"
-    prg = cl.Program(rt.context, src).build(options=[f"-I{KERNEL_DIR}", f"-DPACKET={R.PACKET}"])
+    prg = cl.Program(rt.context, src).build(options=[f"-I{KERNEL_DIR}", f"-DPACKET={R.PACKET}", f"-DCALENDAR_SLOTS={R.CALENDAR_SLOTS}"])
     out = np.zeros(len(fields) + 1, np.uint32)
     buf = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
     k = cl.Kernel(prg, "k")

@@ -87,13 +87,15 @@ def test_pool_growth_changes_nothing(rt):
     lo, hi = sc.bounds
     rays = raygen.random_rays(2000, lo, hi, np.random.default_rng(9))
     runs = []
-    for pool in (16, 1 << 14):
+    # 4 records: the first doublings fit in the queue chunks the pool already has.
+    for pool in (4, 16, 1 << 14):
         sh = RayList(rays, np.zeros(len(rays), bool))
         frame = run_frame(Engine(img, rt, EngineConfig(treelets=True, treelet_kb=1), pool_capacity=pool), sh)
         runs.append((frame.counters, sh.results.copy()))
-    (small, res_small), (big, res_big) = runs
-    assert small.pop("launches") > big.pop("launches")
-    assert small == big and res_small.tobytes() == res_big.tobytes()  # no shading stops: RayList spawns nothing
+    (tiny, res_tiny), (small, res_small), (big, res_big) = runs
+    assert tiny.pop("launches") > small.pop("launches") > big.pop("launches")
+    assert tiny == small == big  # no shading stops: RayList spawns nothing
+    assert res_tiny.tobytes() == res_small.tobytes() == res_big.tobytes()
 
 
 def test_pool_grown_in_place_or_by_copy_hands_out_the_same_records(rt, monkeypatch):

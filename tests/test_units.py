@@ -1,10 +1,9 @@
-"""Several units and finite memory bandwidth (SPEC §7): one unit is the engine as it was, every
-unit count traces the same rays, the memory channels against hand-worked timings, and every
-scheduler's switches against its host reference."""
+"""Several units and finite memory bandwidth (SPEC §7): every unit count traces the same rays,
+the memory channels (calendar booking, rows in each channel's own space) against hand-worked
+timings, and every scheduler's switches against its host reference. (tests/test_reference_matrix.py
+checks every counter against the reference model.)"""
 
 import dataclasses
-import json
-from pathlib import Path
 
 import numpy as np
 import pyopencl as cl
@@ -24,27 +23,6 @@ from rtecl.host.scheduler import SCHEDULERS
 from rtecl.kernels import KERNEL_DIR
 from rtecl.procedural import BUILTIN_SCENES
 from test_engine import RayList, _down, _two_triangles, engine_trace
-
-FIXTURE = Path(__file__).parent / "data" / "engine_counters_one_unit.json"
-
-
-def test_one_unit_is_the_engine_as_it_was(rt):
-    # Every counter of one unit equals what the engine counted before it had units (recorded
-    # from that engine on these frames: tests/data), without and with treelets and the L2, on a
-    # flat and a two-level image. Continuation frames were re-recorded once since: an idle
-    # thread's load now takes a ray the shader stores in the same cycle even when the input
-    # queue was empty (before, the engine stopped for the host only at the next step, and
-    # where it stopped changed a few counters; with rays prepared ahead it never stops there).
-    reference = json.loads(FIXTURE.read_text())
-    for key, want in reference.items():
-        scene, accel, shader, l2, treelets = key.split()
-        name, size = scene.split(":")
-        sc = BUILTIN_SCENES[name](float(size))
-        cam = dataclasses.replace(camera_for(sc), width=24, height=16)
-        cfg = EngineConfig(l2=l2 == "l2=1", treelets=treelets == "treelets=1", units=1)
-        rec = simulate(sc, build(sc, accel), rt, cam, AOParams(spp=4), cfg, shader=shader).record
-        assert {k: rec["counters"][k] for k in want} == want, key
-
 
 @pytest.mark.parametrize("treelets, scheduler", [(False, "lazy"), (True, "lazy"), (True, "lazy-per-unit"),
                                                  (True, "largest")])
@@ -68,39 +46,49 @@ def test_every_unit_count_traces_the_same_frame(rt, treelets, scheduler):
 
 
 def _memory_kernel(rt, channels, gbs, row_bytes=0):
-    """A kernel that asks main memory for 64 B fills at given addresses and cycles."""
+    """A kernel that asks main memory for 64 B fills (kind 0), or moves 64 B without a fill's
+    latency (kind 1, a ray record's transfer), at given addresses, each asked for at its cycle
+    by a request made at its cycle of `now`."""
     engine = Engine(build(BUILTIN_SCENES["tiny"](), "bkd"), rt,
                     EngineConfig(mem_channels=channels, mem_gbs=gbs, mem_row_bytes=row_bytes))
     src = """#include "engine_memory.h"
 __kernel void fills(__global MemoryChannel *channels, __global ulong *cnt, __global ulong *hist,
-                    __global const uint *addr, __global const ulong *at, __global ulong *ready, uint n)
+                    __global const uint *addr, __global const ulong *at, __global const ulong *now,
+                    __global const uint *kind, __global ulong *ready, uint n)
 {
     Machine machine;
     machine.channels = channels;
+    machine.shared_counters = cnt + N_COUNTERS;
     __local ulong own[N_COUNTERS];  /* the engine keeps a unit's counters in local memory */
     for (uint i = 0; i < N_COUNTERS; ++i) own[i] = 0;
     Unit unit;
     unit.counters = own;
     unit.latency_histogram = hist;
-    for (uint i = 0; i < n; ++i) ready[i] = memory_fill(&machine, &unit, addr[i], 64u, at[i]);
+    for (uint i = 0; i < n; ++i)
+        ready[i] = kind[i] ? memory_transfer(&machine, addr[i], 64u, now[i])
+                           : memory_fill(&machine, &unit, addr[i], 64u, now[i], at[i]);
     for (uint i = 0; i < N_COUNTERS; ++i) cnt[i] = own[i];
 }"""
     opts = [f"-I{KERNEL_DIR}", "-cl-std=CL1.2"] + [f"-D{k}={v}" for k, v in engine._defines(False)]
     kernel = cl.Kernel(cl.Program(rt.context, src).build(options=opts), "fills")
 
-    def run(addrs, cycles):
+    def run(addrs, cycles, nows=None, kinds=None):
         addrs, cycles = np.asarray(addrs, np.uint32), np.asarray(cycles, np.uint64)
+        nows = cycles if nows is None else np.asarray(nows, np.uint64)
+        kinds = np.zeros(len(addrs), np.uint32) if kinds is None else np.asarray(kinds, np.uint32)
         ch = np.zeros(channels, R.MEMORY_CHANNEL)
         ch["open_row"] = 0xFFFFFFFF
         bufs = [cl.Buffer(rt.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
-                for a in (ch, np.zeros(len(counters.NAMES), np.uint64), np.zeros(LATENCY_BINS, np.uint64),
-                          addrs, cycles, np.zeros(len(addrs), np.uint64))]
+                for a in (ch, np.zeros(2 * len(counters.NAMES), np.uint64), np.zeros(LATENCY_BINS, np.uint64),
+                          addrs, cycles, nows, kinds, np.zeros(len(addrs), np.uint64))]
         kernel(rt.queue, (1,), (1,), *bufs, np.uint32(len(addrs)))
         ready = np.empty(len(addrs), np.uint64)
-        cnt = np.empty(len(counters.NAMES), np.uint64)
-        cl.enqueue_copy(rt.queue, ready, bufs[5])
+        cnt = np.empty(2 * len(counters.NAMES), np.uint64)
+        cl.enqueue_copy(rt.queue, ready, bufs[7])
         cl.enqueue_copy(rt.queue, cnt, bufs[1])
-        return ready.astype(np.int64), counters.as_dict(cnt)
+        both = counters.as_dict(cnt[:len(counters.NAMES)])
+        both.update({k: v for k, v in counters.as_dict(cnt[len(counters.NAMES):]).items() if v})
+        return ready.astype(np.int64), both
 
     return run
 
@@ -127,6 +115,52 @@ def test_memory_channels_worked_out_by_hand(rt):
     assert list(ready) == [700, 1545, 2600]
 
 
+def test_no_request_waits_while_its_channel_is_idle(rt):
+    # L2 on: an L1 miss at cycle 0 asks memory for its fill at 0 + 100 (the L2's latency), and a
+    # ray record is moved at cycle 0 after it. 64 GB/s, one channel: 2 cycles a 64 B block. The
+    # fill is booked first, for cycles 100-102; the record does not wait behind it: the channel
+    # is idle from 0, so it moves in 0-2. A second record at 0 takes 2-4, and a third at 99
+    # finds 99-100 free, then the fill's 100-102, and ends in 102-103: it crosses the gap.
+    one = _memory_kernel(rt, channels=1, gbs=64.0)
+    ready, c = one([0, 4096, 8192, 12288], [100, 0, 0, 99], nows=[0, 0, 0, 99], kinds=[0, 1, 1, 1])
+    assert list(ready) == [700, 2, 4, 103]
+    assert c["mem_queue_cycles"] == 0
+    # A fill asked for inside a busy interval starts at its end: the record of 0-2, then a
+    # fill asked for at 1 starts at 2.
+    ready, c = one([4096, 0], [0, 1], nows=[0, 0], kinds=[1, 0])
+    assert list(ready) == [2, 602] and c["mem_queue_cycles"] == 1
+
+
+def test_open_rows_count_in_each_channels_own_space(rt):
+    # Rows of 2048 B, 64 B blocks interleaved. Two channels: channel 0 serves blocks 0, 2, 4..
+    # (bytes 0, 128, 256..), so its first row holds global bytes 0 to 4095 of its blocks. Byte 0
+    # opens it (a miss, 600); byte 2048 (block 32, channel 0's 16th block, own byte 1024) is in
+    # the same row: a hit (545); byte 4096 (own byte 2048) opens row 1: a miss. (Rows of the
+    # global address would have called 2048 a miss.)
+    two = _memory_kernel(rt, channels=2, gbs=0.0, row_bytes=2048)
+    ready, _ = two([0, 2048, 4096], [100, 1000, 2000])
+    assert list(ready) == [700, 1545, 2600]
+    # Three channels: channel 0 serves blocks 0, 3, 6..; block 93 (byte 5952) is its 31st
+    # block, own bytes 1984-2047: row 0, a hit after byte 0; block 96 (byte 6144) is its 32nd,
+    # own byte 2048: row 1, a miss. Byte 64 is channel 1's: its own first miss, channel 0's row
+    # stays open.
+    three = _memory_kernel(rt, channels=3, gbs=0.0, row_bytes=2048)
+    ready, _ = three([0, 64, 5952, 6144], [100, 200, 1000, 2000])
+    assert list(ready) == [700, 800, 1545, 2600]
+
+
+def test_a_full_calendar_gives_up_its_shortest_gap(rt):
+    # One channel at 64 GB/s: fills asked for at 0, 10, 20 .. (2 cycles each, asked at once by
+    # requests made at cycle 0) leave busy intervals with 8-cycle gaps. The calendar holds 16:
+    # the 17th joins the two with the shortest gap (all equal: the first two, into 0-12), so a
+    # record then moved at cycle 0 no longer finds 2-10 free: it moves in 12-14.
+    one = _memory_kernel(rt, channels=1, gbs=64.0)
+    n = R.CALENDAR_SLOTS + 1
+    ready, c = one(list(np.arange(n) * 64) + [8192], list(np.arange(n) * 10) + [0], nows=[0] * (n + 1),
+                   kinds=[0] * n + [1])
+    assert list(ready[:n]) == list(np.arange(n) * 10 + 600)
+    assert c["calendar_merges"] == 1
+    assert ready[n] == 14
 def test_finite_bandwidth_timing_of_one_ray_by_hand(rt):
     # The cold ray of test_cycle_counts_worked_out_by_hand (1250 cycles) with 16 GB/s on one
     # channel: 8 B a cycle. First the ray record crosses the channel: the shader's store (40 B

@@ -36,6 +36,7 @@ _MINIMUM = {
     "io_latency": (0, "cycles"), "launch_cycles": (0, "cycles"), "queue_capacity": (1, "ray record"),
     "staging_records": (1, "ray record"), "treelet_kb": (0, "kB"), "ray_stack_entries": (1, "entry"),
     "units": (1, "unit"), "io_cycles_per_thread": (1, "cycle"), "mem_channels": (1, "channel"),
+    "l2_banks": (1, "bank"),
     "mem_row_bytes": (0, "bytes"), "mem_row_hit": (0, "cycles"), "mem_row_miss": (0, "cycles"),
     **{f"{c}_kb": (1, "kB") for c in CACHES}, **{f"{c}_ways": (1, "way") for c in CACHES},
 }
@@ -46,6 +47,10 @@ _MINIMUM = {
 #: work; more parallel hardware is modelled with more units.
 MAX_THREADS = 4096
 _MAXIMUM = {"threads": (MAX_THREADS, "threads per unit (64 times the design's; use --units for more)")}
+
+#: Rates that may be unlimited (None, spelt "unlimited" on the command line and in TOML), else
+#: a positive whole number of the unit given here.
+UNLIMITED = {"l1_ports": "line requests per cycle", "l2_ports": "accesses per cycle per bank"}
 
 #: The float parameters: True where they must be positive, else non-negative.
 _FLOATS = {"clock_ghz": True, "treelet_charge": False, "mem_gbs": False}
@@ -66,6 +71,10 @@ def positive(name: str) -> bool:
 
 def _field(default, unit, help):
     return dataclasses.field(default=default, metadata={"unit": unit, "help": help})
+
+
+#: Fields that must be powers of two (a bank or a line is taken from address bits).
+POWER_OF_TWO = ("l1_node_line", "l1_vertex_line", "l2_line", "l2_banks")
 
 
 def _pow2(n):
@@ -118,6 +127,15 @@ class EngineConfig:
     l2_ways: int = _field(4, "ways", "L2 associativity (spec: 4)")
     l2_line: int = _field(64, "bytes", "L2 line size (spec: 64 B)")
     l2_latency: int = _field(100, "cycles", "L2 hit latency (spec: 100)")
+    l1_ports: int | None = _field(None, "requests/cycle", "line requests each L1 accepts per cycle; "
+                                  "a pass holds its unit until its last is accepted, and the waits "
+                                  "are counted (the design: unlimited, so a node test of any "
+                                  "structure takes one issue cycle, SPEC §1.2)")
+    l2_banks: int = _field(1, "banks", "banks of the shared L2, interleaved by line (a power of two); "
+                           "each accepts l2_ports accesses per cycle")
+    l2_ports: int | None = _field(None, "accesses/cycle", "accesses each L2 bank accepts per cycle; "
+                                  "one beyond waits for the next free one, counted (the design: "
+                                  "unlimited)")
     mem_latency: int = _field(600, "cycles", "main memory latency (spec: 600)")
     clock_ghz: float = _field(2.0, "GHz", "engine clock, converts cycles to time (spec: 2 GHz)")
     io_latency: int = _field(0, "cycles", "from the IO unit taking rays off the input queue to the "
@@ -170,6 +188,13 @@ class EngineConfig:
                                   "65536; more room, fewer launches)")
 
     def __post_init__(self):
+        for name, unit in UNLIMITED.items():
+            value = getattr(self, name)
+            if value == "unlimited":
+                object.__setattr__(self, name, None)  # frozen: normalise the TOML spelling
+            elif value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise InputError(f"engine config: {name}={value!r}: expected a positive whole number of "
+                                 f"{unit}, or unlimited")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type is bool and not isinstance(value, bool):
@@ -200,6 +225,9 @@ class EngineConfig:
             if f.type is int and getattr(self, f.name) > INT_LIMIT:
                 raise InputError(f"engine config: {f.name}={getattr(self, f.name)}: expected at most "
                                  f"{INT_LIMIT} (the kernels hold it in 32 bits)")
+        if not _pow2(self.l2_banks):
+            raise InputError(f"engine config: l2_banks={self.l2_banks}: expected a power of two "
+                             "(a line's bank is taken from its address bits)")
         for cache in CACHES:
             self._check_cache(cache)
         for l1 in ("l1_node", "l1_vertex"):
@@ -301,5 +329,5 @@ class EngineConfig:
     @classmethod
     def fields_help(cls):
         """(name, type name, default, unit, help) of every field, for documentation."""
-        return [(f.name, f.type.__name__, f.default, f.metadata["unit"], f.metadata["help"])
-                for f in dataclasses.fields(cls)]
+        return [(f.name, "int or unlimited" if f.name in UNLIMITED else f.type.__name__, f.default,
+                 f.metadata["unit"], f.metadata["help"]) for f in dataclasses.fields(cls)]

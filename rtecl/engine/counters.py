@@ -65,6 +65,13 @@ COUNTERS = (
     Counter("mem_lines", "lines", "lines filled from main memory"),
     Counter("mem_line_bytes", "bytes", "bytes of the lines filled from main memory"),
     Counter("stack_spill_bytes", "bytes", "bytes of stack entries spilled to and refilled from main memory"),
+    Counter("queue_pointer_updates", "updates", "updates of a queue's head or tail pointer in main memory"),
+    # ports, banks and channels
+    Counter("l1_node_port_wait", "cycles", "cycles line requests waited for an L1 node cache port, summed"),
+    Counter("l1_vertex_port_wait", "cycles", "cycles line requests waited for an L1 vertex cache port, summed"),
+    Counter("l2_bank_wait", "cycles", "cycles L2 accesses waited for their bank, summed"),
+    Counter("calendar_merges", "merges", "gaps between bookings a channel's or bank's calendar gave up "
+            "for want of room"),
     # main memory
     Counter("mem_queue_cycles", "cycles", "cycles fills waited for their memory channel, summed"),
     Counter("mem_latency_sum", "cycles", "latencies of the fills, summed"),
@@ -76,15 +83,16 @@ COUNTERS = (
     Counter("tc_geom_mem", "thread-cycles", "threads waiting for a vertex fill"),
     Counter("tc_trav_wait", "thread-cycles", "threads ready, waiting for the busy traversal unit"),
     Counter("tc_geom_wait", "thread-cycles", "threads ready, waiting for the busy geometry unit"),
-    # cycles a unit issued nothing, by cause (a geometry issue that misses counts as idle
-    # waiting for memory: it used the issue cycle but not the unit)
-    Counter("trav_idle_mem", "cycles", "traversal unit idle while some thread waits for a fill"),
+    # cycles a unit issued nothing, by cause (an issue that misses is busy for its issue
+    # cycles in either unit)
+    Counter("trav_idle_mem", "cycles", "traversal unit idle while one of its threads waits for memory"),
     Counter("trav_idle_norays", "cycles", "traversal unit idle while idle threads find no ray"),
     Counter("trav_idle_other", "cycles", "traversal unit idle otherwise (pipeline latency)"),
-    Counter("geom_idle_mem", "cycles", "geometry unit idle while some thread waits for a fill"),
+    Counter("geom_idle_mem", "cycles", "geometry unit idle while one of its threads waits for memory"),
     Counter("geom_idle_norays", "cycles", "geometry unit idle while idle threads find no ray"),
     Counter("geom_idle_other", "cycles", "geometry unit idle otherwise (pipeline latency)"),
-    Counter("geom_busy_cycles", "cycles", "cycles the geometry unit was occupied"),
+    Counter("geom_busy_cycles", "cycles", "cycles the geometry unit's issue was held (its tests, and the "
+            "issue of requests that missed)"),
     Counter("max_stack_depth", "entries", "the deepest thread stack (the largest of all units)"),
     Counter("max_record_depth", "entries", "the deepest treelet queue record stack (the largest of all units)"),
 )

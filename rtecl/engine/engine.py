@@ -17,6 +17,7 @@ import pyopencl as cl
 from rtecl import layouts as L
 from rtecl import queues as Q
 from rtecl.accel.image import AccelImage
+from rtecl.accel.params import MAX_LEAF_SIZE
 from rtecl.accel.treelets import Treelets, partition
 from rtecl.device import Runtime
 from rtecl.engine import counters
@@ -54,9 +55,9 @@ class Engine(Launches):
     """One simulated RTE on one structure, resident on an OpenCL device.
 
     ``event_capacity`` > 0 records the first that many events as (EventKind, value) pairs, in
-    order: cache requests (value: a byte address) and, with treelets, scheduler switches (the
-    treelet switched to, its queue size; with at most 64 treelets preceded by the size of every
-    queue the decision saw). With treelets the image is re-laid (``self.image``) unless
+    order: cache requests (value: a byte address) and, with treelets, every load (the treelet it
+    took from) and scheduler switches (the treelet switched to, its queue size; with at most 64
+    treelets preceded by the size of every queue the decision saw). With treelets the image is re-laid (``self.image``) unless
     ``treelets`` gives the partition it already has. ``pool_capacity``: the treelet pool's first
     size (it grows on demand). ``shade_eagerly`` (a test of exactness) stops for shading at
     every load while the shader has rays to store that the engine has not seen: it must change
@@ -96,7 +97,8 @@ class Engine(Launches):
         self.tournament_levels = max(0, (max(n, 1) - 1).bit_length())  # the scheduler's tree
         self.shade_eagerly = shade_eagerly
         self.memory_map = MemoryMap(image.nbytes, self.ring_slots, self.res_cap, n, self.counted_sizes(),
-                                    self.record_stack, max(cfg.mem_channels, 1))
+                                    self.record_stack, max(cfg.mem_channels, 1),
+                                    cfg.units * cfg.threads * self.stack_cap if cfg.stack_spill else 0)
         check_units_fit(cfg, rt, self.stack_cap)
         # Every large buffer is sized before the kernel compiles, so a refusal costs nothing.
         rt.check_fits(self.ring_slots * Q.QUEUE_RAY.itemsize,
@@ -124,9 +126,7 @@ class Engine(Launches):
         regs = np.zeros(self.units, R.UNIT_STATE)
         regs["active"] = R.LIST_END
         self.d_unit_regs = rt.to_device(regs, "unit registers", True)
-        channels = np.zeros(max(cfg.mem_channels, 1), R.MEMORY_CHANNEL)
-        channels["open_row"] = 0xFFFFFFFF
-        self.d_channels = rt.to_device(channels, "memory channels", True)
+        self.d_channels = rt.to_device(self._idle_channels(), "memory channels", True)
         self.d_counters = rt.to_device(np.zeros((self.units + 1, len(counters.NAMES)), np.uint64), "counters", True)
         self.d_histogram = rt.to_device(np.zeros((self.units, LATENCY_BINS), np.uint64), "latency histogram", True)
         self.event_capacity = event_capacity
@@ -216,6 +216,9 @@ class Engine(Launches):
             "MEM_CHANNELS": max(cfg.mem_channels, 1), "MEM_INTERLEAVE_SHIFT": _log2(MEM_INTERLEAVE),
             "MEM_FP_PER_BYTE": self.mem_fp_per_byte(), "MEM_ROW_BYTES": cfg.mem_row_bytes,
             "MEM_ROW_HIT": cfg.mem_row_hit, "MEM_ROW_MISS": cfg.mem_row_miss,
+            "CALENDAR_SLOTS": R.CALENDAR_SLOTS, "L1_PORTS": cfg.l1_ports or 0,
+            "L2_BANKS": cfg.l2_banks, "L2_PORTS": (cfg.l2_ports or 0) if cfg.l2 else 0,
+            "MAX_LEAF_TRIANGLES": MAX_LEAF_SIZE,
             "RESULT_SLOTS": self.res_cap, **self.memory_map.defines(),
             **{f"{k.upper()}_BYTES": v for k, v in self.counted_sizes().items()
                if k != "queue_pointer"}, "POINTER_BYTES": self.counted_sizes()["queue_pointer"],
@@ -235,6 +238,42 @@ class Engine(Launches):
         c["tag"] = R.CACHE_EMPTY
         c["age"] = ways - 1 - np.arange(n, dtype=np.uint32) % ways
         return c
+
+    def _idle_channels(self) -> np.ndarray:
+        """The memory channels, then (finite L2 ports) the L2's banks, which keep calendars
+        alike: nothing booked, no row open."""
+        cfg = self.config
+        channels = np.zeros(cfg.mem_channels + (cfg.l2_banks if cfg.l2 and cfg.l2_ports else 0), R.MEMORY_CHANNEL)
+        channels["open_row"] = 0xFFFFFFFF
+        return channels
+
+    def reset_memory(self) -> None:
+        """Empty every cache, forget the channels' bookings and open rows, and move the clock on
+        to the first cycle at which every unit's parts are free (a frame that starts cold on a
+        reused engine then counts exactly as on a new one); the bytes each channel moved stay
+        counted."""
+        q = self.rt.queue
+        for buf, c in zip(self.d_caches, ("l1_node", "l1_vertex", "l2")):
+            cl.enqueue_copy(q, buf, self._empty_cache(c))
+        moved = self.channel_bytes()
+        channels = self._idle_channels()
+        channels["bytes"][:len(moved)] = moved
+        cl.enqueue_copy(q, self.d_channels, channels)
+        regs = np.empty(self.units, R.UNIT_STATE)
+        cl.enqueue_copy(q, regs, self.d_unit_regs)
+        q.finish()
+        free = max(int(regs[f].max()) for f in ("trav_free", "geom_free", "io_free"))
+        self.state[0]["now"] = max(self.now, free)
+
+    def reset_maxima(self) -> None:
+        """Counters that keep a maximum (``counters.is_maximum``) start again from 0, so that a
+        frame reports its own."""
+        rows = np.empty((self.units + 1, len(counters.NAMES)), np.uint64)
+        q = self.rt.queue
+        cl.enqueue_copy(q, rows, self.d_counters)
+        rows[:, [counters.is_maximum(n) for n in counters.NAMES]] = 0
+        cl.enqueue_copy(q, self.d_counters, rows)
+        q.finish()
 
     def mem_fp_per_byte(self) -> int:
         """Cycles a channel takes per byte, in 1/65536 cycles (0: unlimited bandwidth)."""
@@ -285,9 +324,10 @@ class Engine(Launches):
     def channel_bytes(self) -> np.ndarray:
         """Bytes each memory channel has moved (uint64; kept only where channels are modelled:
         finite bandwidth or the open-row model)."""
-        out = np.empty(max(self.config.mem_channels, 1), R.MEMORY_CHANNEL)
+        out = np.empty(self.config.mem_channels + (self.config.l2_banks if self.config.l2 and self.config.l2_ports else 0),
+                       R.MEMORY_CHANNEL)
         cl.enqueue_copy(self.rt.queue, out, self.d_channels)
-        return out["bytes"].copy()
+        return out["bytes"][:self.config.mem_channels].copy()
 
     def events(self) -> np.ndarray:
         """The recorded events, (n, 2) uint32: EventKind, value."""

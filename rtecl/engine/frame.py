@@ -16,7 +16,7 @@ from rtecl.engine import records as R
 from rtecl.engine.engine import Engine
 from rtecl.engine.host_shading import HostShading, Spawned, needed
 from rtecl.engine.shading_ahead import ShadingAhead
-from rtecl.errors import InternalError
+from rtecl.errors import InputError, InternalError
 
 
 class ConservationError(InternalError):
@@ -56,9 +56,13 @@ def most_rays(shader, pixels: int) -> int:
     return pixels * (shader.id_count // shader.n_pixels)
 
 
+#: How a frame on a reused engine starts (``run_frame(caches=...)``).
+FRAME_CACHES = ("warm", "cold")
+
+
 def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool | tqdm = False,
               ahead: bool = True, ahead_after: int | None = None,
-              pixels: np.ndarray | None = None) -> FrameResult:
+              pixels: np.ndarray | None = None, caches: str = "warm") -> FrameResult:
     """Trace a whole frame: primary rays of each batch of pixels, then whatever the shader
     emits, until no queue holds a ray and the engine is idle. ``pixels``: the frame's pixels,
     in the order they are submitted (default: all, in order); ``progress``: show a bar, or
@@ -75,9 +79,18 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
     functional kernel finds them (rtecl.engine.shading_ahead), and the engine stores each at its
     parent's result cycle itself: the same stores at the same cycles, without stopping for the
     host. Every id the shader submitted must come back exactly once. The counters are this
-    frame's (the engine's caches stay warm across frames).
+    frame's, and its cycles run from its first store to its last result. On a reused engine a
+    frame starts with the caches (and the channels' open rows) the last one left (``caches``
+    "warm", as frames follow each other on a real machine) or empties them first ("cold": it
+    then counts exactly as on a new engine, its time shifted).
     """
+    if caches not in FRAME_CACHES:
+        raise InputError(f"caches={caches!r}: expected one of {', '.join(FRAME_CACHES)}")
+    if caches == "cold":
+        engine.reset_memory()
+    engine.reset_maxima()
     began = time.perf_counter()
+    first_store, last_result = engine.now, engine.now
     # An engine may run several frames: report this one's counts.
     before_rows, before_hist, before_channels = engine.counter_rows(), engine.latency_histogram(), engine.channel_bytes()
     before_launches, before_stops = engine.launches, engine.shade_stops.copy()
@@ -115,7 +128,9 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
 
     def shade(results, prepared) -> Spawned:
         """On the shading thread: account for the results and make the rays they spawn."""
-        nonlocal results_seen
+        nonlocal results_seen, last_result
+        if len(results):
+            last_result = max(last_result, int(results["cycle"].max()))
         # A duplicate within one batch counts once here: results_seen counts every return.
         returned[results["id"].astype(np.int64)] += 1
         results_seen += len(results)
@@ -192,5 +207,5 @@ def run_frame(engine: Engine, shader, batch: int | None = None, progress: bool |
     counts.update(rays_submitted=submitted, launches=engine.launches - before_launches,
                   stored_ahead=stored_ahead, **{f"shade_stops_{c.name.lower()}": stops[c.name.lower()] for c in R.ShadeCause})
     hist = (engine.latency_histogram() - before_hist).sum(axis=0)
-    return FrameResult(shader.image(), counts, engine.now, time.perf_counter() - began,
+    return FrameResult(shader.image(), counts, last_result - first_store, time.perf_counter() - began,
                        [counters.as_dict(r) for r in rows[1:]], hist, engine.channel_bytes() - before_channels)

@@ -81,3 +81,18 @@ def check_frame(width: int, height: int, spp: int, batch: int | None = None, par
                          f"(a queue record's id is {8 * Q.QUEUE_RAY['id'].itemsize} bits)")
     at_once = min(parts, host_cores())
     check_host_memory(frame_host_bytes(pixels, spp, batch, at_once), f"{what}: a frame of {pixels:,} pixels")
+
+
+#: Rays the reference model (rtecl.refmodel) traces in about a minute on one core: about 220 a
+#: second on the default scene (the furnished room, docs/measurements.md), more on smaller ones.
+REFERENCE_RAYS_PER_MINUTE = 12_000
+
+
+def check_reference_frame(width: int, height: int, spp: int) -> None:
+    """Refuse a frame the reference model cannot run in about a minute, saying how large it may be."""
+    rays = width * height * (1 + spp)
+    if rays > REFERENCE_RAYS_PER_MINUTE:
+        side = int((REFERENCE_RAYS_PER_MINUTE / (1 + spp)) ** 0.5)
+        raise InputError(f"--model reference: --width {width} --height {height} --spp {spp} is {rays:,} rays, more "
+                         f"than the {REFERENCE_RAYS_PER_MINUTE:,} it runs in about a minute (e.g. --width {side} "
+                         f"--height {side} at --spp {spp})")

@@ -40,8 +40,10 @@ def latency_bin_edges() -> np.ndarray:
 
 class MemoryMap:
     """Byte addresses of what crosses main memory, for the channels' interleaving: the image,
-    then the input ring, its pointers, the results, the treelet queue pointers, the pool's
-    records and their stacks (records at their counted sizes; 32-bit, wrapping).
+    then the input ring, its pointers (head, tail), the results, their pointers, the treelet
+    queue pointers (head, tail each), the threads' spilled stack entries (``spill_entries``
+    of 36 B), the pool's records and their stacks (records at their counted sizes; 32-bit,
+    wrapping).
 
     A record's stack entries start on a whole interleave block, at a stride of blocks coprime
     with the channel count: most rays keep a few entries, so a stride that is a multiple of the
@@ -51,14 +53,16 @@ class MemoryMap:
     REGION_ALIGN = 1 << 20
 
     def __init__(self, image_bytes: int, ring_slots: int, results: int, treelets: int, sizes: dict,
-                 record_stack: int = 1, channels: int = 1):
+                 record_stack: int = 1, channels: int = 1, spill_entries: int = 0):
         def region(start, nbytes):
             return start, L.align_up(start + nbytes, self.REGION_ALIGN)
 
         self.ring, end = region(L.align_up(image_bytes, self.REGION_ALIGN), ring_slots * sizes["queue_ray"])
         self.ring_pointers, end = region(end, 2 * sizes["queue_pointer"])
         self.results, end = region(end, results * sizes["result"])
+        self.result_pointers, end = region(end, 2 * sizes["queue_pointer"])
         self.queue_pointers, end = region(end, max(treelets, 1) * 2 * sizes["queue_pointer"])
+        self.spills, end = region(end, spill_entries * R.STACK_ENTRY.itemsize)
         self.pool = end
         self.pool_stack = (end + (1 << 30)) % (1 << 32)
         blocks = -(-record_stack * sizes["treelet_entry"] // MEM_INTERLEAVE)
@@ -68,7 +72,8 @@ class MemoryMap:
 
     def defines(self) -> dict[str, int]:
         return {"RING_BASE": self.ring, "RING_POINTERS": self.ring_pointers, "RESULTS_BASE": self.results,
-                "QUEUE_POINTERS": self.queue_pointers, "POOL_BASE": self.pool % (1 << 32),
+                "RESULT_POINTERS": self.result_pointers, "QUEUE_POINTERS": self.queue_pointers,
+                "SPILL_BASE": self.spills, "POOL_BASE": self.pool % (1 << 32),
                 "POOL_STACK_BASE": self.pool_stack, "RECORD_STACK_STRIDE": self.record_stack_stride}
 
 
@@ -173,10 +178,14 @@ class TreeletPool:
         had, chunk_cap = self.chunk_cap, self.chunks_for(new)
         chunks = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, chunk_cap * R.QUEUE_CHUNK.itemsize)
         cl.enqueue_copy(q, chunks, self.d_chunks, byte_count=had * R.QUEUE_CHUNK.itemsize)
-        cl.enqueue_copy(q, chunks, free_chunks(had, chunk_cap, state["chunk_free"]),
-                        dst_offset=had * R.QUEUE_CHUNK.itemsize)
+        grown = chunk_cap > had  # a small pool may double within the chunks it has
+        if grown:
+            cl.enqueue_copy(q, chunks, free_chunks(had, chunk_cap, state["chunk_free"]),
+                            dst_offset=had * R.QUEUE_CHUNK.itemsize)
         q.finish()
         self.cap = new
         self.d_chunks, self.chunk_cap = chunks, chunk_cap
         state["pool_free"], state["pool_fresh"], state["pool_rest"] = R.LIST_END, old, left[0] if left else R.LIST_END
-        state["pool_cap"], state["chunk_free"] = new, had
+        state["pool_cap"] = new
+        if grown:
+            state["chunk_free"] = had

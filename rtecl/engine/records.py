@@ -31,7 +31,7 @@ CACHE_EMPTY = 0xFFFFFFFF
 
 #: An engine thread of 4 rays (lanes) between launches. ``state``: a ThreadState; ``flags``
 #: (kernels/engine_layouts.h ThreadFlag); ``ref``/``sp``: its node and its stack depth;
-#: ``leaf_k``: the next triangle of its leaf; ``since``: when an idle thread became idle;
+#: ``since``: when an idle thread became idle;
 #: ``treelet``: the one it traverses. Per lane: ``lane_state`` (LaneState), the ray as loaded
 #: (``ray``, in world space, to store it again and to leave a bottom tree), ``inst`` its space
 #: (0 world, k + 1 inside instance k), ``slot`` its queue record in the treelet pool (0xFFFFFFFF:
@@ -39,7 +39,7 @@ CACHE_EMPTY = 0xFFFFFFFF
 ENGINE_THREAD = record_dtype(
     [
         ("ready", U8), ("since", U8), ("state", U4), ("flags", U4), ("ref", U4), ("sp", U4),
-        ("leaf_k", U4), ("nrays", U4), ("treelet", U4), ("pad", U4),
+        ("nrays", U4), ("treelet", U4), ("pad", U4, 2),
         ("id", U4, PACKET), ("rflags", U4, PACKET), ("spawn", U4, PACKET), ("lane_state", U4, PACKET),
         ("slot", U4, PACKET), ("lane_sp", U4, PACKET), ("inst", U4, PACKET),
         ("tmin", F4, PACKET), ("tmax", F4, PACKET), ("near", F4, PACKET), ("far", F4, PACKET),
@@ -112,9 +112,19 @@ ENGINE_STATE = record_dtype(
 UNIT_STATE = record_dtype([("trav_free", U8), ("geom_free", U8), ("io_free", U8), ("active", U4),
                            ("pad", U4)], 32)
 
-#: A main-memory channel (24 B): when it is free (1/65536 cycles), the bytes it has moved, its
-#: open row.
-MEMORY_CHANNEL = record_dtype([("free_fp", U8), ("bytes", U8), ("open_row", U4), ("pad", U4)], 24)
+#: Busy intervals a calendar holds (kernels/engine_memory.h calendar_book); one more is room
+#: for a booking before the two closest intervals are joined.
+CALENDAR_SLOTS = 16
+
+#: When a memory channel or an L2 bank is busy (280 B): ``used`` sorted, disjoint intervals
+#: [start, end) in 1/65536 cycles.
+CALENDAR = record_dtype([("start", U8, CALENDAR_SLOTS + 1), ("end", U8, CALENDAR_SLOTS + 1), ("used", U4),
+                         ("pad", U4)], 8 * 2 * (CALENDAR_SLOTS + 1) + 8)
+
+#: A main-memory channel or an L2 bank (296 B): its calendar, the bytes (a bank: accesses) it
+#: has served, its open row (channels with the open-row model).
+MEMORY_CHANNEL = record_dtype([("calendar", CALENDAR), ("bytes", U8), ("open_row", U4), ("pad", U4)],
+                              CALENDAR.itemsize + 16)
 
 class EngineStop(enum.IntEnum):
     """Why a launch returned (``ENGINE_STOP_*`` in the kernel)."""
@@ -159,16 +169,17 @@ class LaneState(enum.IntEnum):
 
 
 class EventKind(enum.IntEnum):
-    """Kinds of recorded events (``TRACE_*``): cache requests (value: byte address) and, with
-    treelets, scheduler decisions."""
+    """Kinds of recorded events (``EVENT_*``): cache requests (value: byte address) and, with
+    treelets, loads and scheduler decisions (the kinds from SWITCH on)."""
 
     L1_NODE = 0
     L1_VERTEX = 1
     L2 = 2
-    SWITCH = 3  #: value: the treelet switched to
-    SWITCH_SIZE = 4  #: value: its queue size then
-    QUEUE_SIZE = 5  #: with at most 64 treelets, before each switch: every queue's size
-    SWITCH_UNIT = 6  #: value: the unit that switches (before its SWITCH)
+    LOAD = 3  #: with treelets, every load of a thread: value: the treelet whose queue it takes (0: the root's, input queue included)
+    SWITCH = 4  #: value: the treelet switched to
+    SWITCH_SIZE = 5  #: value: its queue size then
+    QUEUE_SIZE = 6  #: with at most 64 treelets, before each switch: every queue's size
+    SWITCH_UNIT = 7  #: value: the unit that switches (before its SWITCH)
 
 
 #: Enumerations the kernel receives as macros PREFIX_NAME.
@@ -192,6 +203,7 @@ C_STRUCTS = {
     "EngineThread": ENGINE_THREAD,
     "EngineState": ENGINE_STATE,
     "UnitState": UNIT_STATE,
+    "Calendar": CALENDAR,
     "MemoryChannel": MEMORY_CHANNEL,
     "TreeletEntry": TREELET_ENTRY,
     "TreeletRay": TREELET_RAY,

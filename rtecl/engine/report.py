@@ -23,10 +23,8 @@ def fill_bytes(c: dict[str, int]) -> int:
 
 def ray_traffic(c: dict[str, int], sizes: dict[str, int]) -> dict[str, int]:
     """Bytes of every record that crossed main memory through a queue (SPEC §5), by crossing:
-    each at its counted size (``records.counted_sizes``), and one queue pointer written for
-    every record moved in or out."""
-    moved = (c["rays_submitted"] + c["input_rays_loaded"] + 2 * c["rays_finished"]
-             + c["treelet_rays_stored"] + c["treelet_rays_loaded"])
+    each at its counted size (``records.counted_sizes``), and a queue pointer for every update
+    of one."""
     return {
         "shader_ray_stores": c["rays_submitted"] * sizes["queue_ray"],
         "io_ray_loads": c["input_rays_loaded"] * sizes["queue_ray"],
@@ -36,7 +34,7 @@ def ray_traffic(c: dict[str, int], sizes: dict[str, int]) -> dict[str, int]:
         + c["treelet_entries_stored"] * sizes["treelet_entry"],
         "treelet_loads": c["treelet_rays_loaded"] * sizes["treelet_ray"]
         + c["treelet_entries_loaded"] * sizes["treelet_entry"],
-        "queue_pointers": moved * sizes["queue_pointer"],
+        "queue_pointers": c["queue_pointer_updates"] * sizes["queue_pointer"],
     }
 
 

@@ -9,7 +9,6 @@ import numpy as np
 
 from rtecl.accel import accel_name
 from rtecl.engine.config import EngineConfig
-from rtecl.engine.engine import Engine
 from rtecl.engine.frame import FrameResult, run_frame
 from rtecl.engine.host_shading import SHADING
 from rtecl.engine.report import channel_figures, figures, latency_percentile, units_detail
@@ -25,14 +24,25 @@ class SimulationRun:
     frame: FrameResult
 
 
+#: The models a frame may run on: the OpenCL engine, or the plain Python reference model
+#: (rtecl.refmodel) that checks it.
+MODELS = ("opencl", "reference")
+
+
 def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "tail",
              in_flight: int = 1, batch: int | None = None, progress: bool = False,
-             shading: str = "ahead", parts: int = 1) -> SimulationRun:
+             shading: str = "ahead", parts: int = 1, model: str = "opencl") -> SimulationRun:
     """One AO frame of ``scene`` (structure ``image``) on the engine with ``config``; ``shading``
     "ahead" lets the shader prepare its rays where it can (rtecl.engine.shading_ahead), "online" has it
     make each when its parent's result comes back (the same figures). ``parts`` > 1 cuts the
     frame into that many bands simulated apart on the host's cores, whose figures are
-    approximate (rtecl.engine.bands); 1 is the exact model."""
+    approximate (rtecl.engine.bands); 1 is the exact model. ``model`` "reference" runs the frame
+    on the reference model instead (``rt`` unused), which the OpenCL engine equals counter for
+    counter."""
+    if model not in MODELS:
+        raise InputError(f"model={model!r}: expected one of {', '.join(MODELS)}")
+    if model == "reference":
+        return _simulate_reference(scene, image, camera, ao, config, shader, in_flight, batch, progress, parts)
     if shading not in SHADING:
         raise InputError(f"shading={shading!r}: expected one of {', '.join(SHADING)}")
     if isinstance(parts, bool) or not isinstance(parts, int) or parts < 1:
@@ -47,28 +57,18 @@ def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "
         return SHADERS[shader](scene, rays, ao, **kwargs)
 
     if parts == 1:
+        from rtecl.engine.engine import Engine
+
         sh = make_shader()
         engine = Engine(image, rt, config)
         frame = run_frame(engine, sh, batch=batch, progress=progress, ahead=shading == "ahead")
     else:
         frame, engine, sh = run_split_frame(image, rt, config, make_shader, parts, batch=batch,
                                             progress=progress, ahead=shading == "ahead")
-    rec = {
-        "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
-        "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
-        "height": camera.height, "spp": ao.spp, "seed": ao.seed, "device": rt.name,
-        "provenance": rt.provenance(),
-    }
+    rec = _record(scene, image, camera, ao, config, shader, frame, engine.counted_sizes(), rt.name, rt.provenance(),
+                  engine.treelets)
     if engine.treelets is not None:
-        rec["treelet_summary"] = engine.treelets.summary()
         rec["defer_onchip_bytes"] = engine.defer_onchip_bytes
-    rec["record_bytes"] = engine.counted_sizes()
-    rec.update(figures(frame.counters, frame.cycles, config, frame.host_s, rec["record_bytes"]))
-    rec["mem_latency_p99"] = latency_percentile(frame.latency_histogram, 99)
-    rec.update(channel_figures(frame.channel_bytes, frame.cycles, config))
-    if rec["mem_latency_mean"] is not None:
-        rec["mem_latency_text"] = f"{rec['mem_latency_mean']:,.0f} / {rec['mem_latency_p99']:,.0f}"
-    rec["units_detail"] = units_detail(frame.unit_counters, frame.cycles)
     rec["in_flight"] = sh.in_flight if shader == "continuation" else None
     rec["shading"] = "ahead" if shading == "ahead" and sh.can_prepare else "online"
     rec["batch"] = batch
@@ -79,4 +79,46 @@ def simulate(scene, image, rt, camera, ao, config: EngineConfig, shader: str = "
         rec["parts_detail"] = frame.parts
     rec["counters"] = frame.counters
     rec["config"] = config.as_dict()
+    return SimulationRun(rec, frame.image.reshape(camera.height, camera.width), frame)
+
+
+def _record(scene, image, camera, ao, config, shader, frame, record_bytes, device, provenance, treelets) -> dict:
+    """The figures of a frame, whichever model ran it."""
+    rec = {
+        "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
+        "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
+        "height": camera.height, "spp": ao.spp, "seed": ao.seed, "device": device,
+        "provenance": provenance,
+    }
+    if treelets is not None:
+        rec["treelet_summary"] = treelets.summary()
+    rec["record_bytes"] = record_bytes
+    rec.update(figures(frame.counters, frame.cycles, config, frame.host_s, rec["record_bytes"]))
+    rec["mem_latency_p99"] = latency_percentile(frame.latency_histogram, 99)
+    rec.update(channel_figures(frame.channel_bytes, frame.cycles, config))
+    if rec["mem_latency_mean"] is not None:
+        rec["mem_latency_text"] = f"{rec['mem_latency_mean']:,.0f} / {rec['mem_latency_p99']:,.0f}"
+    rec["units_detail"] = units_detail(frame.unit_counters, frame.cycles)
+    return rec
+
+
+def _simulate_reference(scene, image, camera, ao, config, shader, in_flight, batch, progress, parts) -> SimulationRun:
+    """One frame on the reference model: online shading, one band, the whole frame at once."""
+    from rtecl.engine.limits import check_reference_frame
+    from rtecl.host.shaders import SHADERS
+    from rtecl.refmodel.engine import ReferenceEngine
+
+    if parts != 1:
+        raise InputError(f"--parts {parts}: the reference model runs the exact frame only (expected --parts 1)")
+    if batch is not None:
+        raise InputError(f"--batch {batch}: the reference model submits the whole frame at once (expected no --batch)")
+    check_reference_frame(camera.width, camera.height, ao.spp)
+    engine = ReferenceEngine(image, config)
+    sh = SHADERS[shader](scene, camera.rays(), ao, **({"in_flight": in_flight} if shader == "continuation" else {}))
+    with np.errstate(all="ignore"):  # as the kernel's IEEE arithmetic: infinities are expected
+        frame = engine.run(sh)
+    rec = _record(scene, image, camera, ao, config, shader, frame, engine.sizes, "reference",
+                  {"model": "reference (rtecl.refmodel, plain Python)"}, engine.treelets)
+    rec.update(in_flight=sh.in_flight if shader == "continuation" else None, shading="online", batch=None, parts=1,
+               approximate=False, counters=frame.counters, config=config.as_dict())
     return SimulationRun(rec, frame.image.reshape(camera.height, camera.width), frame)

@@ -8,7 +8,8 @@ Studies (``STUDIES``), per scene:
   per cycle): 16 runs.
 - ``units``, SPEC §7: tail shaders on the B-KD tree with 1, 2, 4, 8, 16 units x L2 off, 1 MB,
   4 MB x treelets off, or on with each scheduler x unlimited memory bandwidth and a GPU memory of
-  the design's era (``ERA_MEMORY``): 120 runs.
+  the design's era (``ERA_MEMORY``), and without treelets the era's memory with finite ports and
+  banks (``PORTS_AND_BANKS``): 135 runs.
 - ``formats``, issue 10's node and vertex formats: tail shaders with L2 (off, on) x treelets (off,
   on) on every structure of ``FORMAT_ACCELS`` with each vertex layout (``copies``, ``indexed``):
   48 runs.
@@ -33,6 +34,16 @@ AREA_AWARE = 4
 #: A GPU memory of the design's era: NVIDIA's GF100 (GeForce GTX 480, 2010), a 384-bit GDDR5
 #: bus at 3.7 Gb/s per pin (177.4 GB/s) behind six 64-bit controllers.
 ERA_MEMORY = {"mem_gbs": 177.4, "mem_channels": 6}
+
+#: Finite cache ports beside the era's memory: one line request a cycle per L1, and one L2 bank
+#: (one access a cycle) per 4 units, as a shared L2's banks grow with its clients.
+UNITS_PER_L2_BANK = 4
+
+
+def ports_and_banks(units: int) -> dict:
+    """The finite ports and banks of a machine of ``units`` units."""
+    return {"l1_ports": 1, "l2_ports": 1, "l2_banks": max(1, units // UNITS_PER_L2_BANK)}
+
 
 UNIT_COUNTS = (1, 2, 4, 8, 16)
 L2_SIZES_KB = (0, 1024, 4096)  # 0: no L2
@@ -89,6 +100,9 @@ class Run:
             words.append(o["scheduler"])
         if o.get("mem_gbs"):
             words.append(f"{o['mem_gbs']:g} GB/s")
+        if o.get("l1_ports"):
+            words.append(f"{o['l1_ports']} port{'s' if o['l1_ports'] > 1 else ''} per L1, {o['l2_banks']} L2 "
+                         f"bank{'s' if o['l2_banks'] > 1 else ''}")
         if o.get("trav_planes_per_cycle"):
             words.append(f"area-aware {o['trav_planes_per_cycle']}")
         return " ".join(words)
@@ -104,17 +118,19 @@ def design_runs(scene: str) -> list[Run]:
 
 
 def unit_runs(scene: str) -> list[Run]:
-    """The units study's 120 runs of one scene."""
+    """The units study's 135 runs of one scene."""
     from rtecl.host.scheduler import SCHEDULERS
 
     out = []
-    for memory in ({}, ERA_MEMORY):
+    for memory, ports in (({}, False), (ERA_MEMORY, False), (ERA_MEMORY, True)):
         for l2_kb in L2_SIZES_KB:
             l2 = (("l2", True), ("l2_kb", l2_kb)) if l2_kb else (("l2", False),)
-            for treelets, scheduler in [(False, "lazy")] + [(True, s) for s in SCHEDULERS]:
+            setups = [(False, "lazy")] + ([] if ports else [(True, s) for s in SCHEDULERS])
+            for treelets, scheduler in setups:
                 for n in UNIT_COUNTS:
+                    finite = ports_and_banks(n).items() if ports else ()
                     out.append(Run(scene, "bkd", "tail", (("units", n), *l2, ("treelets", treelets),
-                                                          ("scheduler", scheduler), *memory.items())))
+                                                          ("scheduler", scheduler), *memory.items(), *finite)))
     return out
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from rtecl.study.plotting import colours
+from rtecl.study.runs import UNITS_PER_L2_BANK
 
 
 def _opts(rec) -> dict:
@@ -15,8 +16,12 @@ def _opts(rec) -> dict:
 
 
 def _memory(rec) -> str:
-    gbs = _opts(rec).get("mem_gbs")
-    return f"{gbs:g} GB/s, {_opts(rec).get('mem_channels', 1)} channels" if gbs else "unlimited bandwidth"
+    o = _opts(rec)
+    gbs = o.get("mem_gbs")
+    text = f"{gbs:g} GB/s, {o.get('mem_channels', 1)} channels" if gbs else "unlimited bandwidth"
+    if o.get("l1_ports"):
+        text += f", {o['l1_ports']} port per L1, 1 L2 bank per {UNITS_PER_L2_BANK} units"
+    return text
 
 
 def _setup(rec) -> str:

@@ -1,0 +1,1 @@
+"""Reference model of the cycle-level engine (plain Python, event-driven)."""
