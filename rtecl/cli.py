@@ -415,10 +415,13 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     if shader == "continuation" and in_flight > spp:
         raise InputError(f"--in-flight {in_flight}: expected at most --spp ({spp}), the AO rays a pixel has")
     check_frame(cam.width, cam.height, spp, batch, parts)
-    if model == "reference":  # before the build: a frame too large for it is refused at once
+    if model == "reference":  # before the build: what it cannot run is refused at once
         from rtecl.engine.limits import check_reference_frame
 
         check_reference_frame(cam.width, cam.height, spp)
+        if two_level and cfg.treelets:
+            raise InputError("--model reference: --treelets on a two-level image (--two-level) is not modelled; "
+                             "expected one of them")
     img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     ao = AOParams(spp=spp, length=ao_length, seed=seed)
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,

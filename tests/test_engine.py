@@ -204,6 +204,22 @@ def test_indexed_vertices_cycle_counts_worked_out_by_hand(rt, l2):
     assert res["hit"]["prim"][0] == 0 and f.cycles == 1 + trav + geom
 
 
+def test_threads_contending_for_a_unit_by_hand(rt):
+    # Warm caches, 8 rays down onto triangle A: thread 0 takes rays 0-3 at the frame's first
+    # cycle t, thread 1 rays 4-7 at t + 1 (the IO unit loads a thread a cycle). The traversal
+    # unit is held until t + 1 by the last frame's final pop, so thread 0 tests the root at t + 1
+    # and thread 1 at t + 2 (each waited a cycle); thread 0's triangle issues at t + 15 and holds
+    # the geometry unit 8 cycles, so thread 1's, ready at t + 16, waits 7 and issues at t + 23;
+    # its pop and result come 36 cycles later: 59.
+    eng = Engine(build(_two_triangles(), "bkd"), rt)
+    engine_trace(eng, _down(0.25), False)
+    res, f = engine_trace(eng, np.repeat(_down(0.25), 8, axis=0), False)
+    assert list(res["hit"]["prim"]) == [0] * 8
+    assert list(res["cycle"] - res["cycle"].min()) == [0] * 4 + [8] * 4
+    assert f.cycles == 1 + 14 + 36 + 8 == 59
+    assert f.counters["tc_trav_wait"] == 1 + 1 and f.counters["tc_geom_wait"] == 7
+
+
 def _three_in_a_leaf():
     # Three copies of one triangle (no split can pay for itself) and a fourth far away: the
     # child-BVH's root has two leaves, one of the three copies.
