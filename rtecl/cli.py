@@ -419,9 +419,6 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
         from rtecl.engine.limits import check_reference_frame
 
         check_reference_frame(cam.width, cam.height, spp)
-        if two_level and cfg.treelets:
-            raise InputError("--model reference: --treelets on a two-level image (--two-level) is not modelled; "
-                             "expected one of them")
     img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
     ao = AOParams(spp=spp, length=ao_length, seed=seed)
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,

@@ -204,8 +204,6 @@ def test_disk_full_names_the_file(capsys, tmp_path):
      "--model reference: --width 512 --height 512 --spp 16 is 4,456,448 rays, more than the 12,000 it runs in "
      "about a minute (e.g. --width 26 --height 26 at --spp 16)"),
     (("--model", "reference", "--parts", "2"), "--parts 2: the reference model runs the exact frame only"),
-    (("--model", "reference", "--scene", "foliage:0.02", "--two-level", "--treelets"),
-     "--model reference: --treelets on a two-level image (--two-level) is not modelled; expected one of them"),
     (("--l1-ports", "0"), "Invalid value for '--l1-ports': '0': expected a positive whole number of line "
                           "requests per cycle, or unlimited"),
     (("--l2-ports", "-1"), "Invalid value for '--l2-ports': '-1': expected a positive whole number"),

@@ -1,14 +1,13 @@
 """The reference model (rtecl/refmodel, docs/reference_rules.md) beyond the matrix
 (tests/test_reference_matrix.py): the scheduler's whole sequence of loads and switches with more
-treelets than the kernel's QUEUE_SIZE events cover, and what it refuses."""
+treelets than the kernel's QUEUE_SIZE events cover (tests/test_reference_matrix.py has treelets on
+a two-level image)."""
 
 import dataclasses
 
 import pytest
 
 from rtecl.engine.config import EngineConfig
-from rtecl.errors import InputError
-from rtecl.refmodel.compare import Case
 
 def _load_sequence(events):
     """The kernel's loads, in order: the treelet of each (EventKind.LOAD)."""
@@ -64,12 +63,3 @@ def test_every_treelet_load_equals_the_reference(rt, scheduler):
     assert {n: v for n, v in kc.items() if n in ref.counters and v != ref.counters[n]} == {}
     assert frame.unit_counters == ref.unit_counters
     assert frame.cycles == ref.cycles
-
-
-def test_reference_refuses_what_it_does_not_model():
-    from rtecl.refmodel.compare import frame_inputs
-    from rtecl.refmodel.engine import ReferenceEngine
-
-    img = frame_inputs(Case("two-level", accel="bvh42", scene="foliage"))[1]
-    with pytest.raises(InputError, match="option treelets"):
-        ReferenceEngine(img, EngineConfig(treelets=True))

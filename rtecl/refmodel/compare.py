@@ -105,6 +105,9 @@ MATRIX = [
                  "treelet_charge": 0.001, "mem_channels": 4, "mem_gbs": 40.0}),
     Case("treelets-city-io", scene="city", size=10,
          engine={"treelets": True, "treelet_kb": 2, "io_cycles_per_thread": 3, "io_latency": 5, "threads": 16}),
+    Case("treelets-two-level-bkd", accel="bkd2", scene="city", size=10, engine={"treelets": True}),
+    Case("treelets-two-level-bvh4-defer-bandwidth", accel="bvh42", scene="foliage", size=10,
+         engine={"treelets": True, "treelet_crossing": "defer", "mem_gbs": 10.0, "units": 2}),
 ]
 
 #: Some of the matrix, chosen so that every mechanism runs once: what the suite checks.
@@ -112,7 +115,7 @@ SUITE = ["default", "bvh4-indexed", "two-level-nbvh-indexed", "continuation-in-f
          "rows-3-channels", "units-4-l2", "l1-ports-2-bvh4", "l2-2-banks-2-ports-bandwidth", "spill-bandwidth",
          "spill-two-level", "queue-capacity-64-bandwidth", "skip-masked", "leaves-of-8",
          "treelets-nbvh-merged-largest-defer-bandwidth", "treelets-continuation-runs-cut",
-         "treelets-foliage-4-units-ports"]
+         "treelets-foliage-4-units-ports", "treelets-two-level-bkd"]
 
 CASES = {c.name: c for c in MATRIX}
 

@@ -4,12 +4,12 @@
 It produces every counter of ``rtecl.engine.counters.COUNTERS`` (per unit and for the machine),
 the fill latency histogram and the bytes of each memory channel, for one frame of a host shader
 (``rtecl.host.shaders``), which it calls synchronously at each result's cycle; with treelets
-(flat images) also the treelet queues, their pool of records, both crossings and the schedulers
-(``rtecl.refmodel.treelets``). The caches and main memory are ``rtecl.refmodel.memory``, a
-unit's threads ``rtecl.refmodel.threads``. It shares with the OpenCL engine only the host side
-(scenes, built images, shaders, the treelet partition and the scheduler rules) and the declared
-layouts (``rtecl.layouts``, ``rtecl.engine.records``, ``rtecl.engine.memory.MemoryMap``); it
-reads no kernel macro.
+(flat and two-level images) also the treelet queues, their pool of records, both crossings and
+the schedulers (``rtecl.refmodel.treelets``). The caches and main memory are
+``rtecl.refmodel.memory``, a unit's threads ``rtecl.refmodel.threads``. It shares with the
+OpenCL engine only the host side (scenes, built images, shaders, the treelet partition and the
+scheduler rules) and the declared layouts (``rtecl.layouts``, ``rtecl.engine.records``,
+``rtecl.engine.memory.MemoryMap``); it reads no kernel macro.
 """
 
 from __future__ import annotations
@@ -46,13 +46,6 @@ class StackOverflow(InputError):
     """A thread's stack overflowed (spilling off)."""
 
 
-def refuse(cfg: EngineConfig, image=None) -> None:
-    """Options the reference does not model, one line each (those that depend on the image
-    only when it is given)."""
-    if cfg.treelets and image is not None and len(image.instances):
-        raise InputError("reference model: treelets on a two-level image are not modelled (option treelets)")
-
-
 @dataclasses.dataclass
 class RefFrame:
     """What the reference produced for a frame (as rtecl.engine.frame.FrameResult)."""
@@ -76,7 +69,6 @@ class ReferenceEngine(MemoryModel, TreeletQueues):
 
     def __init__(self, image, config: EngineConfig | None = None, treelets=None, pool_capacity: int = 0):
         self.cfg = cfg = config or EngineConfig()
-        refuse(cfg, image)
         self.treelets = None
         if cfg.treelets:
             from rtecl.accel.treelets import partition
@@ -437,7 +429,7 @@ class ReferenceEngine(MemoryModel, TreeletQueues):
         return max(count * per, self.port_cycles(k) if k else 0)
 
     def instance_pass(self, unit, t, now):
-        """Rule 23 (two-level, no treelets)."""
+        """Rule 23 (two-level; with treelets rule 49)."""
         s = self.s
         addrs, root, base, index = s.instance(t.ref)
         k, last_accept = 0, now
@@ -447,6 +439,17 @@ class ReferenceEngine(MemoryModel, TreeletQueues):
                 return self.port_cycles(k)
             last_accept = self.accepted(now, k - 1)
         t.fetched = t.memwait = False
+        if self.treelets:  # rule 49: the rays enter the bottom tree through its treelet's queue
+            if self.defer:
+                self.defer_entry(unit, t, root, list(t.near), list(t.far), [index + 1] * 4)
+            else:
+                near, far = list(t.near), list(t.far)
+                self.stop_lanes(unit, t, root, near, far, now, index + 1)
+                t.near, t.far = near, far
+            t.pop, t.state = True, TRAV
+            unit.c["instance_passes"] += 1
+            self.geom_done(unit, t, now, last_accept, 1)
+            return max(self.geom_cycles, self.port_cycles(k) if k else 0)
         sp = len(t.stack)
         self.push(unit, t, s.exit_entry())
         spilled = self.spill(unit, t, sp, sp + 1, False, now) if sp >= self.cfg.stack_entries else now
@@ -521,8 +524,23 @@ class ReferenceEngine(MemoryModel, TreeletQueues):
             self.io_cycle(unit, now)
         if trav_due:
             self.issue(unit, TRAV, now)
+        while geom_due and self.instance_pool_full(unit):
+            # Rule 51: so may an instance's pass (stop crossing); the unit's cycle starts again
+            # after the pool grows, its traversal pass already issued.
+            self.pool.grow()
+            trav_due, geom_due = self.due(unit, now)
+            self.io_cycle(unit, now)
+            if trav_due:
+                self.issue(unit, TRAV, now)
         if geom_due:
             self.issue(unit, GEOM, now)
+
+    def instance_pool_full(self, unit):
+        """Rule 51: the geometry unit's next pass is an instance's that may store 4 rays."""
+        if not self.treelets or self.defer or self.pool.used + PACKET <= self.pool.cap:
+            return False
+        t = unit.top(GEOM)
+        return t is not None and self.s.kind(t.ref) == "instance"
 
     def run(self, shader) -> RefFrame:
         """One frame of ``shader`` (rule 12: its primary rays stored at cycle 0)."""

@@ -1,5 +1,5 @@
 """Treelets in the reference model (SPEC §3; docs/model.md, Treelets; docs/reference_rules.md,
-rules 35-48): the treelet queues, the pool of queue records, the two crossing rules (a ray
+rules 35-51): the treelet queues, the pool of queue records, the two crossing rules (a ray
 *stops* at a treelet boundary, or *defers* the other treelet's subtree to a stack of its own)
 and the scheduler that picks the queue each load takes rays from.
 
@@ -159,16 +159,18 @@ class TreeletQueues:
 
     # ------------------------------------------------------------------ crossing: stop
 
-    def store_stopped_lane(self, unit, th, k, nxt, near, far, now) -> None:
+    def store_stopped_lane(self, unit, th, k, nxt, near, far, now, nxt_space=None) -> None:
         """Rule 40: lane k stops before ``nxt`` (interval near..far): its record gets the lane's
-        active entries of the thread's stack, bottom first, then ``nxt``; the lane leaves."""
+        active entries of the thread's stack, bottom first, then ``nxt``; the lane leaves.
+        Rule 49: the stack's entries are in the lane's space, ``nxt`` in ``nxt_space`` (an
+        instance's, at an instance) or else the lane's."""
         slot = th.slot[k]
         if slot is None:
             slot = self.pool.alloc(Record())
         rec = self.pool.records[slot]
         kept, best, space = len(rec.stack), th.best_t[k], th.inst[k]
         entries = [(ref, n[k], far_to_hit(f[k], best), space) for ref, n, f in th.stack]
-        entries.append((nxt, near, far_to_hit(far, best), space))
+        entries.append((nxt, near, far_to_hit(far, best), space if nxt_space is None else nxt_space))
         for e in entries:
             if not (e[1] <= e[2]):  # a pop would skip it
                 continue
@@ -188,12 +190,12 @@ class TreeletQueues:
             th.stack[j] = (ref, n, f)
         th.lane_state[k] = STORED
 
-    def stop_lanes(self, unit, th, nxt, near, far, now) -> None:
+    def stop_lanes(self, unit, th, nxt, near, far, now, nxt_space=None) -> None:
         """Rule 40: every active lane with a ray in near..far at ``nxt`` stops, in lane order;
         its interval in ``near``/``far`` empties."""
         for k in range(PACKET):
             if near[k] <= far[k] and th.lane_state[k] == ACTIVE:
-                self.store_stopped_lane(unit, th, k, nxt, near[k], far[k], now)
+                self.store_stopped_lane(unit, th, k, nxt, near[k], far[k], now, nxt_space)
                 near[k], far[k] = F32(1.0), F32(0.0)
 
     def goes_on_from_record(self, unit, th, k, now) -> bool:
@@ -336,8 +338,10 @@ class TreeletQueues:
         th.hit[k] = rec.hit
         th.best_t[k] = rec.hit[0]
         th.lane_state[k] = ACTIVE
-        th.inst[k] = run[0][3]
-        th.pre[k] = self.s.prepare(rec.ray)  # flat images only: the world space
+        # Rule 50: the ray goes on in its run's space; in an instance's, the IO unit
+        # transforms it again (uncharged).
+        space = th.inst[k] = run[0][3]
+        th.pre[k] = self.s.prepare(self.s.instance_ray(space - 1, rec.ray) if space else rec.ray)
         return run, arrived
 
     def load_from_treelet(self, unit, th, t, now) -> None:
