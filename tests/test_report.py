@@ -40,23 +40,26 @@ def test_rates_and_cache_figures():
 def test_ray_traffic_every_crossing_at_hardware_size():
     c = _counters(rays_submitted=1000, input_rays_loaded=1000, rays_finished=1000,
                   treelet_rays_stored=500, treelet_entries_stored=700, treelet_rays_loaded=500,
-                  treelet_entries_loaded=900, mem_line_bytes=3_000_000, stack_spill_bytes=200_000)
+                  treelet_entries_loaded=900, mem_line_bytes=3_000_000, stack_spill_bytes=200_000,
+                  queue_pointer_updates=1000 + 250 + 2 * 1000 + 500 + 125)
     f = figures(c, CYCLES, EngineConfig(treelets=True), 1.0, SIZES)
     t = f["ray_traffic"]
     assert t["shader_ray_stores"] == 40_000 and t["io_ray_loads"] == 40_000  # 1000 x 40 B
     assert t["io_result_stores"] == 20_000 and t["shader_result_reads"] == 20_000  # 1000 x 20 B
     assert t["treelet_stores"] == 500 * 60 + 700 * 12 == 38_400
     assert t["treelet_loads"] == 500 * 60 + 900 * 12 == 40_800
-    # One 4 B pointer per record moved: 1000 + 1000 + 2 x 1000 + 500 + 500 records.
-    assert t["queue_pointers"] == 20_000
-    assert f["ray_bytes"] == 219_200
-    assert f["ray_bw_gbs"] == pytest.approx(0.2192)  # 219,200 B in 1 ms
-    assert f["ray_gb_per_frame"] == pytest.approx(0.0002192)
+    # A 4 B pointer per update: the input queue's tail per store (1000) and head per load of up
+    # to 4 rays (250), the result queue's tail and head per result (2 x 1000), a treelet
+    # queue's tail per store (500) and head per load (125).
+    assert t["queue_pointers"] == 3875 * 4 == 15_500
+    assert f["ray_bytes"] == 214_700
+    assert f["ray_bw_gbs"] == pytest.approx(0.2147)  # 214,700 B in 1 ms
+    assert f["ray_gb_per_frame"] == pytest.approx(0.0002147)
     # Fills: lines plus spills, 3.2 MB in 1 ms; memory: fills and rays together.
     assert f["fill_bytes"] == 3_200_000 and f["fill_bw_gbs"] == pytest.approx(3.2)
-    assert f["mem_bw_gbs"] == pytest.approx(3.4192)
+    assert f["mem_bw_gbs"] == pytest.approx(3.4147)
     # The published column's reading (SPEC §5): fills per second plus ray GB per frame.
-    assert f["mem_bw_published_reading"] == pytest.approx(3.2 + 0.0002192)
+    assert f["mem_bw_published_reading"] == pytest.approx(3.2 + 0.0002147)
     assert f["crossings_per_ray"] == pytest.approx(0.5)  # 500 treelet loads over 1000 rays
 
 
