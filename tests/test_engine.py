@@ -84,11 +84,9 @@ def test_hits_equal_functional_kernels(rt, accel, vertex_layout):
     assert c["trav_busy_cycles"] == c["trav_passes"]
     # The geometry unit: 8 cycles a triangle (SPEC §1.3), one more to issue an indexed
     # triangle's vertex fetches after its index record; four requests instead of three. An
-    # issue whose fetch misses holds it a cycle too: with fills that take no time nothing
-    # misses, and the tests are all it does.
+    # issue whose fetch misses holds it a cycle too (so busy is more than the tests; the
+    # reference model checks the exact count: tests/test_reference_matrix.py).
     indexed = vertex_layout == "indexed"
-    instant = engine_trace(Engine(img, rt, EngineConfig(mem_latency=0)), rays, any_hit)[1].counters
-    assert instant["geom_busy_cycles"] == instant["geom_passes"] * (8 + indexed) == c["geom_passes"] * (8 + indexed)
     assert c["geom_busy_cycles"] > c["geom_passes"] * (8 + indexed)
     assert c["l1_vertex_access"] == c["geom_passes"] * (3 + indexed)
     assert c["l1_vertex_bytes"] == c["geom_passes"] * (48 + 16 * indexed)

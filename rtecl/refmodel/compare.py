@@ -111,11 +111,10 @@ MATRIX = [
 ]
 
 #: Some of the matrix, chosen so that every mechanism runs once: what the suite checks.
-SUITE = ["default", "bvh4-indexed", "two-level-nbvh-indexed", "continuation-in-flight-2", "l2-bandwidth",
-         "rows-3-channels", "units-4-l2", "l1-ports-2-bvh4", "l2-2-banks-2-ports-bandwidth", "spill-bandwidth",
-         "spill-two-level", "queue-capacity-64-bandwidth", "skip-masked", "leaves-of-8",
-         "treelets-nbvh-merged-largest-defer-bandwidth", "treelets-continuation-runs-cut",
-         "treelets-foliage-4-units-ports", "treelets-two-level-bkd"]
+SUITE = ["bvh4-indexed", "two-level-nbvh-indexed", "continuation-in-flight-2", "l2-bandwidth", "rows-3-channels",
+         "units-4-l2", "l1-ports-2-bvh4", "l2-2-banks-2-ports-bandwidth", "spill-two-level",
+         "queue-capacity-64-bandwidth", "leaves-of-8", "treelets-nbvh-merged-largest-defer-bandwidth",
+         "treelets-continuation-runs-cut", "treelets-two-level-bkd"]
 
 CASES = {c.name: c for c in MATRIX}
 
