@@ -8,6 +8,17 @@ import pytest
 from rtecl.refmodel.compare import CASES, MECHANISMS, SUITE, compare
 
 
+def _reference_counters(name):
+    """The reference model's counters of one case (no device needed)."""
+    from rtecl.engine.simulation import simulate
+    from rtecl.refmodel.compare import frame_inputs
+
+    case = CASES[name]
+    sc, img, cam, ao = frame_inputs(case)
+    return simulate(sc, img, None, cam, ao, case.config(), shader=case.shader, in_flight=case.in_flight,
+                    model="reference").frame.counters
+
+
 def test_the_suite_touches_every_mechanism():
     # Each mechanism's counter is nonzero in some suite configuration, so no part of the
     # comparison passes only because nothing happened (checked on the reference's counters).
@@ -16,24 +27,8 @@ def test_the_suite_touches_every_mechanism():
     assert ran == set(MECHANISMS) - {"calendar_merges"}
 
 
-_memo = {}
-
-
-def _reference_counters(name):
-    if name not in _memo:
-        from rtecl.engine.simulation import simulate
-        from rtecl.refmodel.compare import frame_inputs
-
-        case = CASES[name]
-        sc, img, cam, ao = frame_inputs(case)
-        _memo[name] = simulate(sc, img, None, cam, ao, case.config(), shader=case.shader, in_flight=case.in_flight,
-                               model="reference").frame.counters
-    return _memo[name]
-
-
 @pytest.mark.parametrize("name", SUITE)
 def test_kernel_equals_reference(rt, name):
     c = compare(CASES[name], rt)
     assert not c.diffs, "\n".join(f"{n}: kernel {k}, reference {r}" for n, k, r in c.diffs)
     assert c.reference.counters["rays_finished"] == c.kernel.counters["rays_submitted"] > 0
-    _memo[name] = c.reference.counters

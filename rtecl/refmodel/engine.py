@@ -439,6 +439,7 @@ class ReferenceEngine(MemoryModel, TreeletQueues):
                 return self.port_cycles(k)
             last_accept = self.accepted(now, k - 1)
         t.fetched = t.memwait = False
+        spilled = now
         if self.treelets:  # rule 49: the rays enter the bottom tree through its treelet's queue
             if self.defer:
                 self.defer_entry(unit, t, root, list(t.near), list(t.far), [index + 1] * 4)
@@ -447,16 +448,14 @@ class ReferenceEngine(MemoryModel, TreeletQueues):
                 self.stop_lanes(unit, t, root, near, far, now, index + 1)
                 t.near, t.far = near, far
             t.pop, t.state = True, TRAV
-            unit.c["instance_passes"] += 1
-            self.geom_done(unit, t, now, last_accept, 1)
-            return max(self.geom_cycles, self.port_cycles(k) if k else 0)
-        sp = len(t.stack)
-        self.push(unit, t, s.exit_entry())
-        spilled = self.spill(unit, t, sp, sp + 1, False, now) if sp >= self.cfg.stack_entries else now
-        t.pre = [s.prepare(s.instance_ray(index, r)) for r in t.ray]
-        t.inst = [index + 1] * 4
-        t.ref = root
-        t.state = TRAV if s.kind(root) == "inner" else GEOM
+        else:
+            sp = len(t.stack)
+            self.push(unit, t, s.exit_entry())
+            spilled = self.spill(unit, t, sp, sp + 1, False, now) if sp >= self.cfg.stack_entries else now
+            t.pre = [s.prepare(s.instance_ray(index, r)) for r in t.ray]
+            t.inst = [index + 1] * 4
+            t.ref = root
+            t.state = TRAV if s.kind(root) == "inner" else GEOM
         unit.c["instance_passes"] += 1
         self.geom_done(unit, t, now, last_accept, 1)
         t.ready = max(t.ready, spilled)
