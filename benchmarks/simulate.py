@@ -4,6 +4,7 @@ simulator's own speed.
 
     python benchmarks/simulate.py [--scenes conference,room] [--width 512] [--spp 16] [--json F]
     python benchmarks/simulate.py --speed [--repeat 3] [--study-time]
+    python benchmarks/simulate.py --fidelity [--preset seed2010] [--out DIR] [--jobs 2]
 
 For each scene (default: conference from RTECL_SCENES when present, and the built-in default):
 the treelet partitions (greedy, cost, merged: count, mean fill, quartiles); both shader models x
@@ -19,6 +20,13 @@ a column per CPU runtime that builds (the default device's first; ``--device`` t
 then, per scene, tail L2 in 2 and 4 bands on the host's cores (``--parts``, approximate): the
 host time saved and how far each figure moved; with ``--study-time``, the wall time of the
 whole default ``rtecl reproduce`` on this machine.
+
+``--fidelity`` (issue 13/16): the design study's eight B-KD runs of Conference under the defaults
+and under ``--preset``, as campaigns in ``--out`` (resumable, ``--jobs`` at once); every published
+cell beside both, marked calibration or validation, with the counts within tolerance and the
+mechanism of each validation cell still off; the design's claims under both configurations and
+both accountings of ray traffic; the crossings per ray the published ray column implies against
+ours; then the held-out scenes (sponza, sibenik, foliage) under the preset, with their claims.
 """
 
 from __future__ import annotations
@@ -219,6 +227,61 @@ def speed_runtimes(spec):
                       if devs[i].int_ptr != first.device.int_ptr and devs[i].type & cl.device_type.CPU]
 
 
+HELD_OUT = ("sponza", "sibenik", "foliage")
+
+
+def _design_bkd(run) -> bool:
+    """The design study's eight B-KD runs (no area-aware variant)."""
+    return run.accel == "bkd" and not dict(run.options).get("trav_planes_per_cycle")
+
+
+def fidelity(args):
+    """Issue 13/16's validation: the 88 published cells under the defaults and a preset."""
+    from pathlib import Path
+
+    from rtecl.study.campaign import reproduce
+    from rtecl.study.design import design_records
+    from rtecl.study.published import implied_crossings
+    from rtecl.study.validation import frame_rays_match, report
+
+    out = Path(args.out)
+    configs = {}
+    for name, preset in (("default", None), (args.preset, args.preset)):
+        recs = reproduce(["conference"], out / name, jobs=args.jobs, spp=args.spp, device=args.device,
+                         preset=preset, only=_design_bkd)
+        configs[name] = design_records(recs)
+        if configs[name] is None or not frame_rays_match(configs[name]):
+            raise SystemExit(f"{name}: the eight design runs at the published frame are not all there")
+    from rtecl.accel import BuildParams
+
+    last = next(iter(configs[args.preset].values()))
+    img = build(load_scene("conference"), last["accel"], BuildParams(vertex_layout=last["vertex_layout"]))
+    mb = {"node_mb": img.nodes.nbytes / 2**20, "triangle_mb": (img.triangles.nbytes + img.vertices.nbytes) / 2**20,
+          "l2_mb": last["config"]["l2_kb"] / 1024}
+    print(f"\nConference: every published cell under the defaults and under {args.preset} "
+          f"(ours; 'ok': within tolerance, hit rates ±10 points, the rest ±35%)\n")
+    print(report(configs, mb))
+    for name, by in configs.items():
+        print(f"\n{name}: SPEC §6's claims")
+        print("\n".join("  " + v.line() for v in check(by)))
+        print(f"{name}: treelet crossings per ray, ours against what the published ray column implies "
+              "(one 32 B store per ray and per crossing):")
+        for c in CONFIGS:
+            r = by[c + (True,)]
+            implied = implied_crossings(CONFERENCE[c + (True,)])
+            print(f"  {c[0]} L2 {'on' if c[1] else 'off'}: {r['crossings_per_ray']:.2f} against {implied:.2f}; "
+                  f"or, at our crossings, {implied / r['crossings_per_ray']:.2f} moves of 32 B per crossing")
+    held = reproduce(list(HELD_OUT), out / f"{args.preset}-held-out", jobs=args.jobs, spp=args.spp,
+                     device=args.device, preset=args.preset, only=_design_bkd)
+    for scene in HELD_OUT:
+        by = design_records([r for r in held if r["scene"] == scene])
+        if by is None:
+            print(f"\n{scene}: skipped (not found or incomplete)")
+            continue
+        print(f"\n{scene} under {args.preset}: SPEC §6's claims")
+        print("\n".join("  " + v.line() for v in check(by)))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default=None, help="comma-separated (default: conference if present, and room)")
@@ -230,7 +293,14 @@ def main():
     ap.add_argument("--speed", action="store_true", help="only the simulator's speed (issue 8's gates)")
     ap.add_argument("--repeat", type=int, default=3, help="--speed: runs per configuration (the median)")
     ap.add_argument("--study-time", action="store_true", help="--speed: also time the whole default study")
+    ap.add_argument("--fidelity", action="store_true", help="issue 13/16's validation of a preset")
+    ap.add_argument("--preset", default="seed2010", help="--fidelity: the preset validated")
+    ap.add_argument("--out", default="fidelity", help="--fidelity: folder of the campaigns (resumable)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="--fidelity: runs at once")
     args = ap.parse_args()
+    if args.fidelity:
+        fidelity(args)
+        return
     names = args.scenes.split(",") if args.scenes else (
         (["conference"] if find_scene_file("conference") else []) + ["room"])
     if args.speed:

@@ -13,7 +13,7 @@ from typing import ClassVar
 import numpy as np
 
 from rtecl.errors import InputError
-from rtecl.host.sampling import cosine_hemisphere, hemisphere_basis, keyed_uniform, lift, pixel_keys, uniform
+from rtecl.host.sampling import PATTERNS, cosine_hemisphere, hemisphere_basis, lift, pattern_uniform, pixel_keys
 from rtecl.queues import SpawnWord
 from rtecl.scene import Scene
 
@@ -23,10 +23,12 @@ class AOParams:
     """Ambient-occlusion settings (documented defaults)."""
 
     spp: int = 16  #: AO rays per primary hit
-    length: float = 0.1  #: maximum AO ray length, as a fraction of the scene's bounding-box diagonal
+    #: maximum AO ray length, as a fraction of the scene's bounding-box diagonal (inf: unbounded)
+    length: float = 0.1
     offset: float = 1e-5  #: origin offset along the normal, as a fraction of the diagonal
     background: float = 0.0  #: value of pixels whose primary ray misses
     seed: int = 0  #: 0 to 2^64 - 1
+    pattern: str = "hashed"  #: how samples lie on the hemisphere (rtecl.host.sampling.PATTERNS)
 
     #: Most AO rays per pixel: the engine packs a ray's spawn count in 15 bits (SpawnWord).
     MAX_SPP: ClassVar[int] = SpawnWord.MAX
@@ -38,10 +40,17 @@ class AOParams:
             raise InputError(f"AO seed={self.seed!r}: expected an integer from 0 to 2^64 - 1")
         for name, low, open_ in (("length", 0.0, True), ("offset", 0.0, False), ("background", 0.0, False)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+            # An unbounded AO ray (length inf) is a sweep point of the fidelity study.
+            finite = math.isfinite(v) or (name == "length" and v == math.inf) if isinstance(v, (int, float)) else False
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not finite \
                     or v < low or (open_ and v == low):
                 raise InputError(f"AO {name}={v!r}: expected a {'positive' if open_ else 'non-negative'} "
-                                 f"finite number")
+                                 f"{'number (inf: unbounded)' if name == 'length' else 'finite number'}")
+        if self.pattern not in PATTERNS:
+            raise InputError(f"AO pattern={self.pattern!r}: expected one of {', '.join(PATTERNS)}")
+        if self.pattern == "stratified" and round(self.spp ** 0.5) ** 2 != self.spp:
+            raise InputError(f"AO pattern=stratified with spp={self.spp}: expected a square number of samples "
+                             f"(one per cell of a g x g grid: 4, 9, 16, ...)")
 
 
 def surface_frames(scene: Scene, primary: np.ndarray, t: np.ndarray, prim: np.ndarray,
@@ -62,7 +71,7 @@ def ao_sample_rays(origins: np.ndarray, normals: np.ndarray, owner: np.ndarray, 
     """Sample ``sample[k]`` of pixel ``owner[k]`` from the frame (``origins[k]``, ``normals[k]``):
     float32 (M, 8) rays of length ``params.length * diagonal``. The same (pixel, sample) is always
     the same ray, whichever batch or shader model asks for it."""
-    u1, u2 = uniform(params.seed, owner, sample, 2).T
+    u1, u2 = pattern_uniform(pixel_keys(params.seed, owner), sample, params.spp, params.pattern).T
     rays = np.empty((len(owner), 8), np.float32)
     rays[:, 0:3] = origins
     rays[:, 3] = 0.0
@@ -89,7 +98,7 @@ def pixel_sample_rays(origins: np.ndarray, normals: np.ndarray, pixels: np.ndarr
     for c in range(0, len(pixels), chunk):
         sl, rows = slice(c, c + chunk), slice(c * spp, (c + chunk) * spp)
         m = len(keys[sl])
-        u = keyed_uniform(np.repeat(keys[sl], spp), np.tile(samples, m), 2)
+        u = pattern_uniform(np.repeat(keys[sl], spp), np.tile(samples, m), spp, params.pattern)
         rays[rows, 0:3] = np.repeat(origins[sl], spp, axis=0)
         for i, comp in enumerate(lift(t[sl], s[sl], n[sl], u[:, 0].reshape(m, spp), u[:, 1].reshape(m, spp))):
             rays[rows, 4 + i] = comp.ravel()

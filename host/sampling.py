@@ -21,24 +21,56 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
 
 
 def pixel_keys(seed: int, pixel: np.ndarray) -> np.ndarray:
-    """The part of ``uniform``'s hash that depends on (seed, pixel) only, per pixel."""
+    """The part of ``keyed_uniform``'s hash that depends on (seed, pixel) only, per pixel."""
     with np.errstate(over="ignore"):
         key = _splitmix64(np.uint64(seed & 0xFFFFFFFFFFFFFFFF) * _GOLDEN)
         return _splitmix64(key ^ pixel.astype(np.uint64))
 
 
 def keyed_uniform(keys: np.ndarray, sample: np.ndarray, dims: int) -> np.ndarray:
-    """``uniform`` of the pixels whose ``pixel_keys`` are ``keys`` (one per sample)."""
+    """float64 in [0, 1) with 53 random bits, a pure function of (seed, pixel, sample, dim) for
+    the pixels whose ``pixel_keys`` are ``keys`` (one per sample): shape (N, dims), column d for
+    dimension d."""
     with np.errstate(over="ignore"):
         mixed = (keys ^ (sample.astype(np.uint64) << np.uint64(8)))[:, None] ^ np.arange(dims, dtype=np.uint64)
         key = _splitmix64(mixed)
     return (key >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
-def uniform(seed: int, pixel: np.ndarray, sample: np.ndarray, dims: int) -> np.ndarray:
-    """float64 in [0, 1) with 53 random bits, a pure function of (seed, pixel, sample, dim):
-    shape (N, dims), column d for dimension d."""
-    return keyed_uniform(pixel_keys(seed, pixel), sample, dims)
+#: How a pixel's AO samples are placed on the hemisphere (``AOParams.pattern``): ``hashed``,
+#: independent hashed directions; ``stratified``, one sample in each cell of a g x g grid of the
+#: (radius, angle) square (spp = g * g), the cells in Morton order, so that the 4 consecutive
+#: samples a tail shader's thread takes lie in a 2 x 2 block of neighbouring cells;
+#: ``packet-floor``, each run of 4 consecutive samples shares its first one's direction: the
+#: coherence floor, 4 identical rays per thread under tail shaders.
+PATTERNS = ("hashed", "stratified", "packet-floor")
+
+
+def morton_cells(g: int) -> np.ndarray:
+    """The cells (row, column) of a g x g grid, (g * g, 2), in Morton (Z) order."""
+    cells = np.array([(i, j) for i in range(g) for j in range(g)], np.int64)
+
+    def spread(v):
+        out = np.zeros_like(v)
+        for bit in range(max(1, g).bit_length()):
+            out |= ((v >> bit) & 1) << (2 * bit)
+        return out
+
+    return cells[np.argsort(spread(cells[:, 0]) << 1 | spread(cells[:, 1]), kind="stable")]
+
+
+def pattern_uniform(keys: np.ndarray, sample: np.ndarray, spp: int, pattern: str) -> np.ndarray:
+    """The two numbers in [0, 1) that place sample ``sample`` of the pixels whose
+    ``pixel_keys`` are ``keys`` on the hemisphere under ``pattern`` (``PATTERNS``): (N, 2)."""
+    sample = np.asarray(sample, np.int64)
+    if pattern == "packet-floor":
+        return keyed_uniform(keys, sample - sample % 4, 2)
+    u = keyed_uniform(keys, sample, 2)
+    if pattern == "stratified":
+        g = int(round(spp ** 0.5))
+        cell = morton_cells(g)[sample]
+        u = (cell + u) / g
+    return u
 
 
 def hemisphere_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

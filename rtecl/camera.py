@@ -8,6 +8,7 @@ from importlib import resources
 
 import numpy as np
 
+from rtecl.errors import InputError
 from rtecl.scene import Scene
 
 try:
@@ -56,16 +57,43 @@ class Camera:
         return out.astype(np.float32)
 
 
+def _camera(p: dict) -> Camera:
+    return Camera(eye=tuple(map(float, p["eye"])), target=tuple(map(float, p["target"])),
+                  up=tuple(map(float, p["up"])), fov_deg=float(p["fov"]),
+                  width=int(p.get("width", 512)), height=int(p.get("height", 512)), note=p.get("note", ""))
+
+
+def _load(name: str) -> dict:
+    return tomllib.loads(resources.files("rtecl.scenes").joinpath(name).read_text(encoding="utf-8"))
+
+
 def presets() -> dict[str, Camera]:
     """The cameras of ``rtecl/scenes/cameras.toml`` by scene name."""
-    text = resources.files("rtecl.scenes").joinpath("cameras.toml").read_text(encoding="utf-8")
-    out = {}
-    for name, p in tomllib.loads(text).items():
-        out[name] = Camera(eye=tuple(map(float, p["eye"])), target=tuple(map(float, p["target"])),
-                           up=tuple(map(float, p["up"])), fov_deg=float(p["fov"]),
-                           width=int(p.get("width", 512)), height=int(p.get("height", 512)),
-                           note=p.get("note", ""))
+    return {name: _camera(p) for name, p in _load("cameras.toml").items()}
+
+
+#: The name of a scene's preset among its views.
+PRESET_VIEW = "preset"
+
+
+def views(scene_name: str) -> dict[str, Camera]:
+    """A scene's documented views by name: ``preset`` (its camera preset, if it has one) and
+    the others of ``rtecl/scenes/views.toml``, which only the fidelity study's sensitivity
+    sweep uses (SPEC §6 fixes the preset)."""
+    out = {PRESET_VIEW: presets()[scene_name]} if scene_name in presets() else {}
+    out.update({name: _camera(p) for name, p in _load("views.toml").get(scene_name, {}).items()})
     return out
+
+
+def view_for(scene: Scene, view: str = PRESET_VIEW) -> Camera:
+    """``camera_for(scene)`` for the preset, else the scene's documented view ``view``."""
+    if view == PRESET_VIEW:
+        return camera_for(scene)
+    known = views(scene.name)
+    if view not in known:
+        raise InputError(f"scene {scene.name}: no view {view!r}; its views: {', '.join(known) or 'none'} "
+                         f"(rtecl/scenes/views.toml)")
+    return known[view]
 
 
 def camera_for(scene: Scene) -> Camera:

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import click
 
-from rtecl.config_options import FiniteFloat, LazyChoice, config_overrides, engine_options
+from rtecl.config_options import (AOLength, FiniteFloat, LazyChoice, config_overrides, engine_options,
+                                  preset_inputs, preset_option)
 from rtecl.errors import InputError, RteclError
 from rtecl.outputs import check_output, check_output_folder, write_output, write_text
 
@@ -71,6 +72,9 @@ def build_options(f):
     f = click.option("--leaf-size", type=int, default=None,
                      help="Maximum triangles per BVH leaf (default: BuildParams.max_leaf_size).")(f)
     f = click.option("--bins", type=int, default=None, help="SAH bins per axis (default: BuildParams.bins).")(f)
+    f = click.option("--split", type=_registry("rtecl.accel.params", "SPLITS"), default=None,
+                     help="How a node is split: sah (default) or spatial-median (the middle of its "
+                          "centroid bounds along their longest axis).")(f)
     return f
 
 
@@ -97,18 +101,25 @@ def ao_frame_options(f):
         click.option("--height", type=click.IntRange(1), default=None, help="Default: the camera preset's."),
         click.option("--seed", type=click.IntRange(0, 2**64 - 1), default=0, show_default=True,
                      help="Seed of the AO samples (0 to 2^64 - 1)."),
-        click.option("--ao-length", type=FiniteFloat(min=0, min_open=True), default=0.1,
+        click.option("--ao-length", type=AOLength(), default=0.1, show_default=True,
+                     help="Maximum AO ray length as a fraction of the scene's bounding-box diagonal, or "
+                          "unbounded."),
+        click.option("--ao-pattern", type=_registry("rtecl.host.sampling", "PATTERNS"), default="hashed",
                      show_default=True,
-                     help="Maximum AO ray length as a fraction of the scene's bounding-box diagonal."),
+                     help="Where a pixel's AO samples lie: hashed (independent directions), stratified "
+                          "(one per cell of a g x g grid, spp = g*g, a thread's 4 in neighbouring cells), "
+                          "packet-floor (each 4 consecutive samples share one direction: the coherence floor)."),
     ]):
         f = opt(f)
     return f
 
 
-def _params(bins, leaf_size, vertex_layout="copies"):
+def _params(bins, leaf_size, vertex_layout="copies", extra=None, split=None):
     from rtecl.accel.params import BuildParams
 
-    kw = {"vertex_layout": vertex_layout}
+    kw = {**(extra or {}), "vertex_layout": vertex_layout}
+    if split is not None:
+        kw["split"] = split
     if bins is not None:
         kw["bins"] = bins
     if leaf_size is not None:
@@ -126,10 +137,11 @@ def _accel_name(accel, two_level):
     return two_level_name(accel) if two_level else accel
 
 
-def _build(scene, accel, bins, leaf_size, cache_dir, progress=True, two_level=False, vertex_layout="copies"):
+def _build(scene, accel, bins, leaf_size, cache_dir, progress=True, two_level=False, vertex_layout="copies",
+           extra=None, split=None):
     from rtecl.accel import build
 
-    return build(scene, _accel_name(accel, two_level), _params(bins, leaf_size, vertex_layout),
+    return build(scene, _accel_name(accel, two_level), _params(bins, leaf_size, vertex_layout, extra, split),
                  cache_dir=cache_dir, progress=progress)
 
 
@@ -185,7 +197,7 @@ def scene():
 @build_options
 @format_options
 @device_option
-def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_size, cache_dir, two_level,
+def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, split, leaf_size, cache_dir, two_level,
                vertex_layout, device):
     """Triangles, dropped triangles, bounds and, per structure, nodes, leaves, depth, bytes,
     SAH cost and build seconds. NAME: a built-in, a name in $RTECL_SCENES, or a file."""
@@ -221,7 +233,7 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, leaf_s
         names = [_accel_name(a, two_level) for a in accels]
     click.echo(f"{'accel':6} {'nodes':>10} {'leaves':>10} {'depth':>6} {'MiB':>8} {'SAH':>9} {'build s':>8}  fits {rt.label}")
     for a in names:
-        img = _build(sc, a, bins, leaf_size, cache_dir, vertex_layout=vertex_layout)
+        img = _build(sc, a, bins, leaf_size, cache_dir, vertex_layout=vertex_layout, split=split)
         s = img.stats
         fits = img.nbytes <= rt.device.max_mem_alloc_size
         report["accels"][a] = {**s.as_dict(), "params": img.params, "fits_device": fits}
@@ -276,7 +288,7 @@ def _load_rays(path):
 @build_options
 @format_options
 @device_option
-def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf_size, cache_dir, two_level,
+def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, split, leaf_size, cache_dir, two_level,
           vertex_layout, device):
     """Trace a ray file with the functional kernels (the stable external interface)."""
     import numpy as np
@@ -294,7 +306,7 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
     if len(rays) == 0:
         raise InputError(f"--rays {rays_path}: no rays (expected shape (N, 8) with N at least 1)")
     sc = load_scene(scene_name)
-    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
+    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout, split=split)
     tracer = Tracer(img, rt)
     tracer.trace(rays[: min(len(rays), 4096)], any_hit=any_hit)  # warm-up: compile, first touch
     res = tracer.trace(rays, any_hit=any_hit)
@@ -320,7 +332,7 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, leaf
 @build_options
 @format_options
 @device_option
-def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bins, leaf_size, cache_dir,
+def render(scene_name, accel, spp, width, height, seed, ao_length, ao_pattern, out_path, bins, split, leaf_size, cache_dir,
            two_level, vertex_layout, device):
     """Render an ambient-occlusion image (1 primary ray + SPP AO rays per pixel)."""
     import dataclasses
@@ -336,13 +348,13 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
     check_image_path(out_path, "--out")
     check_output(out_path, "--out")
     _check_cache_dir(cache_dir)
-    ao = AOParams(spp=spp, length=ao_length, seed=seed)
+    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern)
     rt = runtime(device)
     sc = load_scene(scene_name)
     cam = camera_for(sc)
     cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
     check_render(cam.width, cam.height, spp)
-    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
+    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout, split=split)
     res = render_ao(sc, Tracer(img, rt), cam, ao, progress=True)
     write_output(out_path, "--out", lambda p: write_image(p, res.image))
     rays = res.primary_rays + res.ao_rays
@@ -362,6 +374,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
               help="Pixels per batch (bounds memory; default: the whole frame).")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="TOML file of engine parameters (rtecl.engine.config.EngineConfig fields).")
+@preset_option
 @engine_options
 @click.option("--shading", type=_registry("rtecl.engine.host_shading", "SHADING"), default="ahead", show_default=True,
               help="The shader makes its rays ahead from the functional primary hits where it can, "
@@ -385,8 +398,8 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, out_path, bin
 @build_options
 @format_options
 @device_option
-def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, batch, config_path,
-             shading, parts, model, json_path, image_path, stats_path, bins, leaf_size, cache_dir, two_level,
+def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, ao_pattern, batch, config_path,
+             preset, shading, parts, model, json_path, image_path, stats_path, bins, split, leaf_size, cache_dir, two_level,
              vertex_layout, device, **engine):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
     import dataclasses
@@ -406,8 +419,14 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     if image_path:
         check_image_path(image_path, "--image")
     _check_cache_dir(cache_dir)
-    cfg = EngineConfig.from_toml(config_path) if config_path else EngineConfig()
-    cfg = cfg.replace(**config_overrides(engine))
+    chosen = preset_inputs(preset, accel=accel, ao_length=ao_length, ao_pattern=ao_pattern, bins=bins,
+                            vertex_layout=vertex_layout)
+    accel, ao_length, ao_pattern, vertex_layout = (chosen[k] for k in ("accel", "ao_length", "ao_pattern",
+                                                                       "vertex_layout"))
+    fields = dict(chosen["engine"])
+    if config_path:
+        fields.update(EngineConfig.toml_fields(config_path))
+    cfg = EngineConfig.from_fields(fields, config_path).replace(**config_overrides(engine))
     rt = runtime(device) if model == "opencl" else None
     sc = load_scene(scene_name)
     cam = camera_for(sc)
@@ -419,15 +438,18 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
         from rtecl.engine.limits import check_reference_frame
 
         check_reference_frame(cam.width, cam.height, spp)
-    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout)
-    ao = AOParams(spp=spp, length=ao_length, seed=seed)
+    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout,
+                 extra=chosen["build"], split=split)
+    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern)
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,
                  shading=shading, parts=parts, model=model)
     rec = result.record
     click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {_accel_name(accel, two_level)}, "
                f"{vertex_layout} vertices, {shader}, L2 {'on' if cfg.l2 else 'off'}, "
                f"treelets {'on' if cfg.treelets else 'off'}, {cfg.units} unit{'s' if cfg.units > 1 else ''}, "
-               f"{cam.width}x{cam.height}x{spp} on {rt.label if rt else 'the reference model'}")
+               f"{cam.width}x{cam.height}x{spp} on {rt.label if rt else 'the reference model'}"
+               + (f", preset {preset}" if preset else ""))
+    rec["preset"] = preset
     if rec["approximate"]:
         click.echo(f"APPROXIMATE: {parts} bands simulated apart and merged (--parts; the image and the rays "
                    f"are exact, the other figures not: see README)")
@@ -446,11 +468,13 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
 @click.option("--study", type=_registry("rtecl.study.runs", "STUDIES"), default="design", show_default=True,
               help="design: SPEC §6's study; units: several units and finite memory bandwidth (SPEC §7); "
                    "formats: every node format with copied and indexed vertices (bytes per ray, hit rates, "
-                   "traffic, throughput).")
+                   "traffic, throughput); fidelity: the design's unpublished inputs one at a time against "
+                   "the invariants its tables imply; calibration: the grid the seed2010 preset is read from.")
 @click.option("--scenes", default=None,
               help="Comma-separated scenes (default, design: conference, sponza, sibenik from "
                    "RTECL_SCENES, the built-in foliage, and fairyforest and kitchen when present; "
-                   "units: conference and foliage; formats: conference, sponza and foliage).")
+                   "units: conference and foliage; formats: conference, sponza and foliage; fidelity and "
+                   "calibration: conference).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default="reproduce", show_default=True,
               help="Folder for results.jsonl, tables.md and the plots.")
 @click.option("--jobs", type=click.IntRange(1), default=os.cpu_count() or 1, show_default="the number of cores",
@@ -464,8 +488,13 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
                    "(marked † in tables.md).")
 @click.option("--quick", is_flag=True, help="Every run at a small resolution: a smoke test of the campaign.")
 @click.option("--spp", type=click.IntRange(1), default=16, show_default=True, help="AO rays per pixel.")
+@click.option("--sweep", "sweep_path", type=click.Path(dir_okay=False), default=None,
+              help="Fidelity study: a TOML file of inputs, each a list of values replacing the study's "
+                   "(ao_length, view, ao_pattern, node_layout, traversal_cost, split, vertex_layout, "
+                   "queue_capacity).")
+@preset_option
 @device_option
-def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, device):
+def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, sweep_path, preset, device):
     """Run a whole study (resumable): results.jsonl, tables.md, plots."""
     from rtecl.study.campaign import reproduce as run_campaign
     from rtecl.study.runs import DEFAULT_SCENES, OPTIONAL_SCENES
@@ -473,6 +502,10 @@ def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, de
     from rtecl.device import runtime
 
     runtime(device)  # an unknown device fails before any work
+    if preset is not None:
+        from rtecl.preset import load
+
+        load(preset)  # an unknown preset too
     check_output_folder(out_dir, "--out")
     if jobs > MAX_JOBS_PER_CORE * (os.cpu_count() or 1):
         raise InputError(f"--jobs {jobs}: expected at most {MAX_JOBS_PER_CORE * (os.cpu_count() or 1)} "
@@ -484,7 +517,7 @@ def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, de
     if cluster is not None and cluster != "local" and not re.fullmatch(r"(tcp|tls|ucx|inproc)://\S+|[\w.-]+:\d+", cluster):
         raise InputError(f"--cluster {cluster!r}: expected local or a Dask scheduler address such as tcp://host:8786")
     run_campaign(names, Path(out_dir), jobs=jobs, quick=quick, spp=spp, device=device, echo=click.echo,
-                 study=study, cluster=cluster, reuse_stale=reuse_stale)
+                 study=study, cluster=cluster, reuse_stale=reuse_stale, preset=preset, sweep=sweep_path)
 
 
 def _opencl_step(tb) -> str:

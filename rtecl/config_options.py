@@ -4,6 +4,7 @@ field's type, unit, help and default; a flag for every bool field has its ``--no
 name fields take the values of the registry they are checked against. Each flag's default is
 None, so that only the flags given override the configuration (a ``--config`` file's, else the
 defaults). The combined flags that set both L1 caches at once stay as aliases (``ALIASES``).
+``--preset`` takes a shipped preset (``rtecl.preset``) beneath whatever flags are given.
 """
 
 from __future__ import annotations
@@ -35,6 +36,20 @@ class FiniteFloat(click.FloatRange):
         if not math.isfinite(rv):
             self.fail(f"{value!r} is not a finite number", param, ctx)
         return super().convert(rv, param, ctx)
+
+
+class AOLength(FiniteFloat):
+    """A positive finite AO ray length, or ``unbounded`` (inf)."""
+
+    name = "AO length"
+
+    def __init__(self):
+        super().__init__(min=0, min_open=True)
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, float) and value == math.inf or value == "unbounded":
+            return math.inf
+        return super().convert(value, param, ctx)
 
 
 class LazyChoice(click.Choice):
@@ -147,4 +162,45 @@ def config_overrides(kwargs: dict) -> dict:
         for t in targets:
             if out.get(t) is None:
                 out[t] = value
+    return out
+
+
+def preset_option(f):
+    """``--preset NAME``: a shipped preset (rtecl.preset) of engine, workload and structure."""
+    from rtecl.preset import names  # the standard library only: the help lists what is shipped
+
+    return click.option("--preset", default=None, metavar="NAME",
+                        help="A preset of engine, workload and structure settings shipped with rtecl: "
+                             f"{', '.join(names())} (seed2010: the design's unpublished inputs as its own "
+                             "invariants select them, docs/model.md); flags given with it override it.")(f)
+
+
+def given_on_command_line(name: str) -> bool:
+    """Whether the current command's parameter ``name`` came from the command line or the
+    environment (not its default)."""
+    from click.core import ParameterSource
+
+    src = click.get_current_context().get_parameter_source(name)
+    return src in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
+
+
+def preset_inputs(preset, **given) -> dict:
+    """What a run takes from ``preset`` (None: nothing) where its flags in ``given`` were not
+    given: the structure, the AO length and pattern, the vertex layout, the engine fields and
+    the other build fields."""
+    out = dict(given, engine={}, build={})
+    if preset is None:
+        return out
+    from rtecl.preset import load
+
+    p = load(preset)
+    build = dict(p.build)
+    taken = {"accel": p.accel, "ao_length": p.workload.get("length"), "ao_pattern": p.workload.get("pattern"),
+             "vertex_layout": build.pop("vertex_layout", None)}
+    for name, value in taken.items():
+        if value is not None and not given_on_command_line(name):
+            out[name] = value
+    if given.get("bins") is not None:
+        build.pop("bins", None)
+    out.update(engine=p.engine, build=build)
     return out

@@ -26,6 +26,9 @@ PRESENTATION = frozenset({
     # Which runtime runs the kernels and what a record says of it (the build options, which do
     # change figures, live in rtecl/opencl/probe.py, part of the model).
     "rtecl/provenance.py", "rtecl/opencl/__init__.py", "rtecl/opencl/icd.py", "rtecl/opencl/cpu.py",
+    # A preset only chooses a run's inputs, which its key (rtecl.study.campaign.run_inputs) and
+    # its record hold in full.
+    "rtecl/preset.py",
 })
 
 

@@ -368,7 +368,7 @@ def test_unknown_accel():
 
 @pytest.mark.parametrize("field, value", [
     ("bins", 1), ("bins", 2.5), ("bins", None), ("max_leaf_size", 0), ("max_leaf_size", True),
-    ("max_leaf_size", 17), ("vertex_layout", "shared"),
+    ("max_leaf_size", 17), ("vertex_layout", "shared"), ("split", "median"),
     ("traversal_cost", -1.0), ("intersection_cost", float("nan")), ("intersection_cost", 0),
 ])
 def test_bad_params(field, value):
@@ -382,10 +382,28 @@ def test_params_documented():
     for f in dataclasses.fields(BuildParams):
         assert f.metadata["unit"] and f.metadata["help"]
     assert BuildParams().as_dict() == {"bins": 32, "max_leaf_size": None, "traversal_cost": 1.0,
-                                       "intersection_cost": 1.0, "vertex_layout": "copies"}
+                                       "intersection_cost": 1.0, "split": "sah", "vertex_layout": "copies"}
 
 
 def test_empty_scene():
     empty = Scene("e", "builtin:e", np.zeros((0, 3, 3), np.float32), np.zeros(0, np.int32), 0, 0)
     with pytest.raises(InputError, match="scene e: no triangles"):
         accel.build(empty, "bkd")
+
+
+def test_spatial_median_split_by_hand():
+    """Five small triangles with centroids at x = 0, 1, 2, 3 and 10: a root of 5 triangles gets 5
+    bins of width 2 over [0, 10]; centroids fall in bins 0, 0, 1, 1, 4. The spatial median puts
+    the cut nearest 2.5 of the 5 bins on the left: after bin 1, so {0, 1, 2, 3} | {10}, along x,
+    the longest centroid axis."""
+    from rtecl.accel import sah
+
+    xs = np.array([0.0, 1.0, 2.0, 3.0, 10.0])
+    tris = np.zeros((5, 3, 3), np.float32)
+    tris[:, :, 0] = xs[:, None] + np.array([-0.1, 0.1, 0.0])
+    tris[:, 2, 1] = 0.1
+    tree = sah.build_tree(tris, sah.CostModel(True, 1, 1.0, 1.0, split="spatial-median"), 32, processes=1)
+    left, right = tree.left[0], tree.right[0]
+    assert tree.axis[0] == 0
+    assert (tree.count[left], tree.count[right]) == (4, 1)
+    assert sorted(tree.order[tree.first[left]:tree.first[left] + 4]) == [0, 1, 2, 3]

@@ -61,6 +61,20 @@ def test_ray_traffic_every_crossing_at_hardware_size():
     # The published column's reading (SPEC §5): fills per second plus ray GB per frame.
     assert f["mem_bw_published_reading"] == pytest.approx(3.2 + 0.0002147)
     assert f["crossings_per_ray"] == pytest.approx(0.5)  # 500 treelet loads over 1000 rays
+    # The design's accounting (issue 13/16): 32 B per store into a queue, 1000 by the shader and
+    # 500 at crossings: 48,000 B; beside the fills per second, as the published column.
+    assert f["ray_gb_frame_published_reading"] == pytest.approx(48e-6)
+    assert f["mem_bw_design_accounting"] == pytest.approx(3.2 + 48e-6)
+
+
+def test_invariants_per_ray_and_per_thread():
+    c = _counters(rays_finished=1000, rays_loaded=1000, threads_loaded=250, node_fetches=6000,
+                  l1_node_bytes=96_000, l1_vertex_bytes=140_000, triangle_tests=3500, geom_passes=2000)
+    f = figures(c, CYCLES, EngineConfig(), 1.0, SIZES)
+    assert f["node_bytes_per_ray"] == pytest.approx(96.0) and f["vertex_bytes_per_ray"] == pytest.approx(140.0)
+    assert f["nodes_per_ray"] == pytest.approx(6.0) and f["nodes_per_thread"] == pytest.approx(24.0)
+    assert f["triangle_tests_per_ray"] == pytest.approx(3.5) and f["geom_passes_per_thread"] == pytest.approx(8.0)
+    assert f["rays_per_thread"] == pytest.approx(4.0)
 
 
 def test_latency_and_littles_law():

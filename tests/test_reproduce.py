@@ -64,7 +64,7 @@ def test_quick_campaign_runs_everything_once_and_resumes(capsys, tmp_path):
     assert tables.count(f"- 32 runs: {where['device']} [{where['platform']}], {where['platform_version']}, driver "
                         f"{where['driver_version']}; host CPU {where['cpu']}") == 1
     assert "area-aware" in tables and "The design's claims" in tables
-    assert tables.count("treelets cut total memory traffic, on") == 6  # three readings, two scenes
+    assert tables.count("treelets cut total memory traffic, on") == 8  # four readings, two scenes
     for name in ("throughput.png", "hit_rates.png", "bandwidth_vs_throughput.png", "traffic_per_frame.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     code, out, _ = run(capsys, *args)

@@ -228,3 +228,8 @@ def test_bad_rays(mutate, message):
     rays = random_rays(10, -1, 1, np.random.default_rng(0))
     with pytest.raises(InputError, match=message):
         validate_rays(mutate(rays.copy()))
+
+
+@pytest.mark.parametrize("accel", ("bkd", "bkd16", "nbvh"))
+def test_spatial_median_split_brute_force_exact(rt, accel):
+    _exact(rt, TINY["soup300"](), accel, 4, BuildParams(split="spatial-median"))

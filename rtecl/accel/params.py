@@ -12,6 +12,9 @@ from rtecl.errors import InputError
 #: structure may hold fewer (``rtecl.accel.structures.Structure.max_leaf``).
 MAX_LEAF_SIZE = 16
 
+#: How a node is split (``BuildParams.split``).
+SPLITS = ("sah", "spatial-median")
+
 #: Vertex layouts by name (``rtecl.layouts.VertexLayout``, lower case).
 VERTEX_LAYOUTS = tuple(v.name.lower() for v in L.VertexLayout)
 
@@ -43,6 +46,11 @@ class BuildParams:
         "unit": "cost",
         "help": "SAH cost of one ray-triangle test",
     })
+    split: str = dataclasses.field(default="sah", metadata={
+        "unit": "name",
+        "help": "sah: the binned SAH's cheapest split; spatial-median: the middle of the node's "
+                "centroid bounds along their longest axis (its SAH cost still decides BVH leaves)",
+    })
     vertex_layout: str = dataclasses.field(default="copies", metadata={
         "unit": "name",
         "help": "copies: 48 B triangle records with their own vertices; indexed: a 16 B record of "
@@ -61,6 +69,8 @@ class BuildParams:
         if self.vertex_layout not in VERTEX_LAYOUTS:
             raise InputError(f"build parameter vertex_layout: expected one of {', '.join(VERTEX_LAYOUTS)}, "
                              f"got {self.vertex_layout!r}")
+        if self.split not in SPLITS:
+            raise InputError(f"build parameter split: expected one of {', '.join(SPLITS)}, got {self.split!r}")
         if self.max_leaf_size is not None and not 1 <= self.max_leaf_size <= MAX_LEAF_SIZE:
             raise InputError(
                 f"build parameter max_leaf_size: expected 1 to {MAX_LEAF_SIZE} (a leaf ref packs "

@@ -44,6 +44,9 @@ class CostModel:
     max_leaf_size: int
     traversal_cost: float
     intersection_cost: float
+    #: which candidate a node takes (BuildParams.split): the cheapest, or the one nearest the
+    #: middle of its centroid bounds along their longest axis; ``best`` is its SAH cost either way
+    split: str = "sah"
 
     def charged(self, axis, parent_lo, parent_hi, lo, hi):
         """The boxes (lo, hi) that the SAH charges children with own boxes (lo, hi) split along
@@ -324,6 +327,8 @@ def _best_splits(tri, seg_start, cnt, elo, ehi, prims: _Prims, model: CostModel,
     tri_first_bin = np.repeat(boff, cnt)
     tri_last_bin = np.repeat(boff + nb - 1, cnt)
     best = np.full(cnt.size, np.inf)
+    chosen = np.full(cnt.size, np.inf)  # the chosen candidate's selection key
+    longest = np.argmax(cext, axis=0)
     best_axis = np.zeros(cnt.size, np.int64)
     best_key = np.zeros(cnt.size, np.int64)
     tri_keys = np.empty((3, tri.size), np.int64)
@@ -359,13 +364,21 @@ def _best_splits(tri, seg_start, cnt, elo, ehi, prims: _Prims, model: CostModel,
             area_r[-1] = np.inf
             cost = area_l * n_left + area_r * n_right
         cost[n_right == 0] = np.inf  # a node's last bin: every used bin has a triangle on its left
+        if model.split == "sah":
+            select = cost
+        else:
+            # Bins are equal slices of the centroid range: the candidate whose left bins are
+            # nearest half of them cuts nearest the middle.
+            select = np.where(np.isfinite(cost) & (longest[seg] == a),
+                              np.abs(used - boff[seg] + 1 - nb[seg] / 2), np.inf)
         starts = np.searchsorted(used, boff)
-        node_best = np.minimum.reduceat(cost, starts)
+        node_best = np.minimum.reduceat(select, starts)
         first_best = np.minimum.reduceat(
-            np.where(cost == node_best[seg], np.arange(used.size), used.size), starts
+            np.where(select == node_best[seg], np.arange(used.size), used.size), starts
         )
-        better = node_best < best
-        best[better] = node_best[better]
+        better = node_best < chosen
+        chosen[better] = node_best[better]
+        best[better] = cost[first_best[better]]
         best_axis[better] = a
         best_key[better] = used[first_best[better]]
     return best, best_axis, best_key, tri_keys

@@ -57,7 +57,7 @@ class Structure:
         return sah.CostModel(effective_boxes=self.effective_boxes,
                              max_leaf_size=max_leaf_size or self.leaf_size(params),
                              traversal_cost=params.traversal_cost,
-                             intersection_cost=params.intersection_cost)
+                             intersection_cost=params.intersection_cost, split=params.split)
 
     def resolved(self, params: BuildParams) -> dict:
         """``params`` as the image records them: the leaf size this structure used."""

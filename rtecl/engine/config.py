@@ -179,10 +179,12 @@ class EngineConfig:
                                 f"{GPU_LAUNCH:,} on a GPU, where one work-item's long launch could "
                                 "meet a display driver's watchdog (simulator choice; no count "
                                 "depends on it)")
-    queue_capacity: int = _field(1 << 18, "ray records", "rays the input queue in global memory "
+    queue_capacity: int = _field(150_000, "ray records", "rays the input queue in global memory "
                                  "holds; when it is full the shader's store waits, and a ray's "
-                                 "latency counts from its store (SPEC §4); 262144: all primary "
-                                 "rays of a 512x512 frame")
+                                 "latency counts from its store (SPEC §4); 150000: the bounded queue "
+                                 "of about 150k rays that SPEC §5 reads from the published rays in "
+                                 "flight (143-153k without treelets; issue 13/16's sweep selects "
+                                 "150,000 of 64k-262k)")
     staging_records: int = _field(1 << 16, "ray records", "device room for rays whose store waits "
                                   "on a full input queue, beyond its capacity (simulator choice: "
                                   "65536; more room, fewer launches)")
@@ -304,8 +306,9 @@ class EngineConfig:
         return dataclasses.replace(self, **overrides)
 
     @classmethod
-    def from_toml(cls, path):
-        """Config from a TOML file of field names, at top level or all under an [engine] table."""
+    def toml_fields(cls, path) -> dict:
+        """The fields of a TOML file of field names, at top level or all under an [engine]
+        table; an unknown name is an error naming the file."""
         try:
             with open(path, "rb") as fh:
                 data = tomllib.load(fh)
@@ -320,11 +323,22 @@ class EngineConfig:
             if key not in names:
                 raise InputError(f"{path}: unknown engine parameter {key!r}; valid keys: "
                                  + ", ".join(names))
+        return data
+
+    @classmethod
+    def from_fields(cls, fields: dict, path=None):
+        """A config of ``fields``; an error names ``path``, the file they came from, if any."""
         try:
-            return cls(**data)
+            return cls(**fields)
         except InputError as e:
-            # Same message, but say which file to fix.
-            raise InputError(f"{path}: {e}") from None
+            if path is None:
+                raise
+            raise InputError(f"{path}: {e}") from None  # same message, but say which file to fix
+
+    @classmethod
+    def from_toml(cls, path):
+        """Config from a TOML file of field names, at top level or all under an [engine] table."""
+        return cls.from_fields(cls.toml_fields(path), path)
 
     @classmethod
     def fields_help(cls):

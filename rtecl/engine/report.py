@@ -38,6 +38,19 @@ def ray_traffic(c: dict[str, int], sizes: dict[str, int]) -> dict[str, int]:
     }
 
 
+#: The design's accounting of ray traffic (issue 13/16): every ray record is 32 B, and a move is
+#: counted when a ray is written into a queue (by the shader into the input queue, by the engine
+#: into a treelet queue at a crossing). It is the one reading that gives the published ray column
+#: without treelets exactly (0.14 GB = 4,456,448 rays x 32 B x 1 move); a load, a result or a
+#: queue pointer counted too would double it or more.
+DESIGN_RECORD_BYTES = 32
+
+
+def design_ray_moves(c: dict[str, int]) -> int:
+    """Ray-record moves the design's accounting counts: stores into any queue."""
+    return c["rays_submitted"] + c["treelet_rays_stored"]
+
+
 def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float,
             sizes: dict[str, int]) -> dict:
     """The SPEC §5 figures and the where-the-cycles-went breakdown, from counters ``c`` and the
@@ -77,6 +90,18 @@ def figures(c: dict[str, int], cycles: int, cfg: EngineConfig, host_s: float,
         "fill_bw_gbs": gbs(filled),
         "fill_gb_per_frame": filled / 1e9,
         "mem_bw_gbs": gbs(filled + ray_bytes),
+        # The design's accounting of the same traffic (DESIGN_RECORD_BYTES), beside ours.
+        "ray_gb_frame_published_reading": DESIGN_RECORD_BYTES * design_ray_moves(c) / 1e9,
+        "mem_bw_design_accounting": gbs(filled) + DESIGN_RECORD_BYTES * design_ray_moves(c) / 1e9
+        if seconds else None,
+        # Invariants of the workload and the tree (issue 13/16): what a ray and a thread fetch.
+        "node_bytes_per_ray": c["l1_node_bytes"] / rays if rays else None,
+        "vertex_bytes_per_ray": c["l1_vertex_bytes"] / rays if rays else None,
+        "nodes_per_ray": c["node_fetches"] / rays if rays else None,
+        "nodes_per_thread": c["node_fetches"] / c["threads_loaded"] if c["threads_loaded"] else None,
+        "triangle_tests_per_ray": c["triangle_tests"] / rays if rays else None,
+        "geom_passes_per_thread": c["geom_passes"] / c["threads_loaded"] if c["threads_loaded"] else None,
+        "rays_per_thread": c["rays_loaded"] / c["threads_loaded"] if c["threads_loaded"] else None,
         # SPEC §5's reading of the published memory column: fills per second plus ray GB per frame.
         "mem_bw_published_reading": gbs(filled) + ray_bytes / 1e9 if seconds else None,
         "latency_cycles": latency_sum / rays if rays else None,
@@ -182,6 +207,15 @@ FIGURES = {
     "fill_bw_gbs": Figure("fill bandwidth", "GB/s", "{:.2f}"),
     "mem_bw_gbs": Figure("memory bandwidth", "GB/s", "{:.2f}"),
     "mem_bw_published_reading": Figure("fills/s + ray GB/frame", "GB/s + GB", "{:.1f}"),
+    "ray_gb_frame_published_reading": Figure("ray traffic, the design's accounting", "GB/frame", "{:.3f}"),
+    "mem_bw_design_accounting": Figure("fills/s + ray GB/frame, the design's accounting", "GB/s + GB", "{:.1f}"),
+    "node_bytes_per_ray": Figure("L1 node bytes per ray", "B", "{:.1f}"),
+    "vertex_bytes_per_ray": Figure("L1 vertex bytes per ray", "B", "{:.1f}"),
+    "nodes_per_ray": Figure("node fetches per ray", "", "{:.2f}"),
+    "nodes_per_thread": Figure("node fetches per thread load", "", "{:.2f}"),
+    "triangle_tests_per_ray": Figure("triangle tests per ray", "", "{:.2f}"),
+    "geom_passes_per_thread": Figure("geometry passes per thread load", "", "{:.2f}"),
+    "rays_per_thread": Figure("rays per thread load", "", "{:.2f}"),
     "latency_cycles": Figure("latency", "cycles", "{:,.0f}"),
     "mem_latency_text": Figure("memory latency mean / p99", "cycles", "{}"),
     "dram_utilisation": Figure("DRAM utilisation", "", "{:.1%}"),
@@ -200,8 +234,9 @@ FIGURES = {
 #: The figures of ``rtecl simulate``'s printed column, in order.
 COLUMN = ("rays", "cycles", "throughput_mrays", "l1_hit_vertices", "l1_hit_nodes", "l1_bw_vertices_gbs",
           "l1_bw_nodes_gbs", "l2_hit_vertices", "l2_hit_nodes", "l2_bw_vertices_gbs", "l2_bw_nodes_gbs",
-          "ray_bw_gbs", "ray_gb_per_frame", "fill_bw_gbs", "mem_bw_gbs", "latency_cycles", "mem_latency_text",
+          "ray_bw_gbs", "ray_gb_per_frame", "ray_gb_frame_published_reading", "fill_bw_gbs", "mem_bw_gbs", "latency_cycles", "mem_latency_text",
           "dram_utilisation", "rays_in_flight_mean", "queue_switches", "avg_queue_size", "crossings_per_ray",
+          "node_bytes_per_ray", "vertex_bytes_per_ray", "nodes_per_ray", "nodes_per_thread", "triangle_tests_per_ray",
           "trav_utilisation", "geom_utilisation", "mean_threads_occupied", "host_s", "sim_rays_per_host_s",
           "sim_cycles_per_host_s")
 

@@ -29,6 +29,9 @@ class Case:
     spp: int = 2
     size: int = 12
     leaf_size: int | None = None
+    split: str = "sah"
+    ao_length: float = 0.1
+    ao_pattern: str = "hashed"
 
     def config(self) -> EngineConfig:
         return EngineConfig(**self.engine)
@@ -80,6 +83,10 @@ MATRIX = [
     Case("small-caches", engine={"l1_node_kb": 1, "l1_node_ways": 2, "l1_vertex_kb": 1, "l1_vertex_ways": 1,
                                  "l1_vertex_line": 32, "l1_node_line": 32, "l2": True, "l2_kb": 8,
                                  "l2_ways": 2}),
+    # Issue 13/16's build and workload inputs: the split rule, the sample patterns, unbounded rays.
+    Case("spatial-median-bkd16", accel="bkd16", split="spatial-median", engine={"l2": True}),
+    Case("stratified-unbounded", spp=4, ao_pattern="stratified", ao_length=float("inf")),
+    Case("packet-floor-continuation-short", shader="continuation", spp=4, ao_pattern="packet-floor", ao_length=0.02),
     Case("latencies", engine={"mem_latency": 50, "trav_latency": 3, "geom_latency": 5, "geom_cycles_per_ray": 1,
                               "l2": True, "l2_latency": 7}),
     # SPEC §3: treelets, each crossing rule, scheduler and cut, several units, finite bandwidth.
@@ -129,8 +136,9 @@ def frame_inputs(case: Case, seed: int = 0):
 
     sc = BUILTIN_SCENES[case.scene](0.02)
     cam = dataclasses.replace(camera_for(sc), width=case.size, height=case.size)
-    img = build(sc, case.accel, BuildParams(vertex_layout=case.vertex_layout, max_leaf_size=case.leaf_size))
-    return sc, img, cam, AOParams(spp=case.spp, seed=seed)
+    img = build(sc, case.accel, BuildParams(vertex_layout=case.vertex_layout, max_leaf_size=case.leaf_size,
+                                            split=case.split))
+    return sc, img, cam, AOParams(spp=case.spp, seed=seed, length=case.ao_length, pattern=case.ao_pattern)
 
 
 @dataclasses.dataclass

@@ -11,6 +11,7 @@ with a long run at the end; either way only this process writes the file.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -22,7 +23,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from rtecl.errors import InputError, RteclError
-from rtecl.study.runs import QUICK_SIZE, STUDIES, Run
+from rtecl.study.runs import QUICK_SIZE, STUDIES, Run, fidelity_runs, load_sweep, with_preset
 from rtecl.versioning import model_version
 
 
@@ -41,11 +42,12 @@ def run_key(inputs: dict) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
-def _camera(scene, quick: bool):
-    """The scene's camera preset, at the quick resolution in quick mode."""
-    from rtecl.camera import camera_for
+def _camera(scene, quick: bool, view: str = "preset"):
+    """The scene's camera preset (or its documented ``view``), at the quick resolution in quick
+    mode."""
+    from rtecl.camera import view_for
 
-    cam = camera_for(scene)
+    cam = view_for(scene, view)
     return dataclasses.replace(cam, width=QUICK_SIZE[0], height=QUICK_SIZE[1]) if quick else cam
 
 
@@ -62,9 +64,7 @@ class Task:
 
 def plan(run: Run, scene, quick: bool, spp: int, device: str | None) -> Task:
     """The task of ``run`` on the loaded ``scene``."""
-    from rtecl.host.ao import AOParams
-
-    inputs = run_inputs(run, scene.digest(), _camera(scene, quick), AOParams(spp=spp), run.build_params,
+    inputs = run_inputs(run, scene.digest(), _camera(scene, quick, run.view), run.ao(spp), run.build_params,
                         run.config.as_dict())
     return Task(run, quick, spp, device, run_key(inputs))
 
@@ -75,17 +75,18 @@ def execute(task: Task) -> dict:
     from rtecl.catalog import load_scene
     from rtecl.device import runtime
     from rtecl.engine import simulate
-    from rtecl.host.ao import AOParams
 
     run = task.run
     sc = load_scene(run.scene)
-    cam, cfg, ao, params = _camera(sc, task.quick), run.config, AOParams(spp=task.spp), run.build_params
+    cam, cfg, ao, params = _camera(sc, task.quick, run.view), run.config, run.ao(task.spp), run.build_params
     rec = simulate(sc, build(sc, run.accel, params), runtime(task.device), cam, ao, cfg, shader=run.shader).record
     key = run_key(run_inputs(run, sc.digest(), cam, ao, params, rec["config"]))
     if key != task.key:  # the scene file changed between planning and running
         raise InputError(f"scene {run.scene}: its content changed while the campaign ran")
     rec.update(status="ok", key=key, model_version=model_version(), scene_hash=sc.digest(),
-               label=run.label, study_options=dict(run.options))
+               label=run.label, study_options=dict(run.options), study_build=dict(run.build),
+               study_workload=dict(run.workload), view=run.view, preset=run.preset or None,
+               study_accel=run.study_accel or run.accel)
     return rec
 
 
@@ -241,14 +242,18 @@ def longest_first(tasks: list[Task], records: list[dict]) -> list[Task]:
 
 def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, spp: int = 16,
               device: str | None = None, echo=print, study: str = "design", cluster: str | None = None,
-              reuse_stale: bool = False) -> list[dict]:
+              reuse_stale: bool = False, preset: str | None = None, sweep: str | None = None,
+              only=None) -> list[dict]:
     """Run every configuration of ``study`` without a current record in ``out/results.jsonl``;
     write its tables and plots.
 
     ``cluster``: None runs in this process (the default for ``jobs`` 1), ``local`` on a Dask
     LocalCluster of ``jobs`` workers (the default for more), anything else is a Dask scheduler's
     address. A record is current when its key matches and it was computed by this model version;
-    ``reuse_stale`` also takes a record of an older model (marked in tables.md). Raises
+    ``reuse_stale`` also takes a record of an older model (marked in tables.md). ``preset``
+    (rtecl.preset) sets every run's inputs beneath the study's own (``runs.with_preset``);
+    ``sweep``, a sweep file (``runs.load_sweep``), replaces the fidelity study's values;
+    ``only(run)`` keeps a subset of the study's runs (a benchmark's). Raises
     ``CampaignFailed`` at the end if any run failed (they are recorded and retried on resume).
     """
     from rtecl.catalog import load_scene
@@ -257,6 +262,16 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
         raise InputError(f"--study {study!r}: expected one of {', '.join(STUDIES)}")
     if cluster is None and jobs > 1:
         cluster = "local"
+    runs_of = STUDIES[study]
+    if sweep is not None:
+        if study != "fidelity":
+            raise InputError(f"--sweep {sweep}: only the fidelity study takes a sweep file (got --study {study})")
+        runs_of = functools.partial(fidelity_runs, values=load_sweep(sweep))
+    chosen_preset = None
+    if preset is not None:
+        from rtecl.preset import load
+
+        chosen_preset = load(preset)
 
     out.mkdir(parents=True, exist_ok=True)
     results = Results(out / "results.jsonl", echo)
@@ -275,7 +290,11 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
             skipped.append(name)
             echo(f"skipping scene {name}: {e}")
             continue
-        for run in STUDIES[study](name):
+        for run in runs_of(name):
+            if only is not None and not only(run):
+                continue
+            if chosen_preset is not None:
+                run = with_preset(run, chosen_preset)
             task = plan(run, sc, quick, spp, device)
             if task.key in chosen:
                 continue
@@ -332,6 +351,14 @@ def _writers(study: str):
         from rtecl.study.formats import write_format_plots, write_format_tables
 
         return write_format_tables, write_format_plots
+    if study == "fidelity":
+        from rtecl.study.fidelity import write_fidelity_plots, write_fidelity_tables
+
+        return write_fidelity_tables, write_fidelity_plots
+    if study == "calibration":
+        from rtecl.study.calibration import write_calibration_plots, write_calibration_tables
+
+        return write_calibration_tables, write_calibration_plots
     from rtecl.study.design import write_plots, write_tables
 
     return write_tables, write_plots

@@ -14,7 +14,12 @@ MEMORY_READINGS = (
     ("fills alone", "fill_gb_per_frame", "GB/frame"),
     ("fills plus ray traffic per second", "mem_bw_gbs", "GB/s"),
     ("the published accounting (fills/s + ray GB/frame)", "mem_bw_published_reading", "GB/s"),
+    ("the design's accounting (fills/s + 32 B per queue store, GB/frame)", "mem_bw_design_accounting", "GB/s"),
 )
+
+#: The two accountings of ray traffic per frame: ours (every record each time it crosses main
+#: memory, at its hardware size) and the design's (32 B per store into a queue; issue 13/16).
+RAY_ACCOUNTINGS = (("our accounting", "ray_gb_per_frame"), ("the design's accounting", "ray_gb_frame_published_reading"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,13 +64,18 @@ def check(by: dict) -> list[Verdict]:
                        "; ".join(f"{_label(*k)}: {a['l1_hit_vertices']:.0f}/{a['l1_hit_nodes']:.0f} -> "
                                  f"{b['l1_hit_vertices']:.0f}/{b['l1_hit_nodes']:.0f}%" for k, a, b in pairs)))
     for reading, key, unit in MEMORY_READINGS:
+        if any(r.get(key) is None for _, a, b in pairs for r in (a, b)):
+            continue
         out.append(Verdict(f"treelets cut total memory traffic, on {reading}",
                            all(b[key] < a[key] for _, a, b in pairs),
                            "; ".join(f"{_label(*k)}: {a[key]:.3g} -> {b[key]:.3g} {unit}" for k, a, b in pairs)))
-    growth = [b["ray_bytes"] / a["ray_bytes"] for _, a, b in pairs]
-    out.append(Verdict("ray traffic grows about tenfold with treelets (5-20x, bytes per frame)",
-                       all(5 <= g <= 20 for g in growth),
-                       ", ".join(f"{_label(*k)} x{g:.1f}" for (k, _, _), g in zip(pairs, growth))))
+    for accounting, key in RAY_ACCOUNTINGS:
+        if any(r.get(key) is None for _, a, b in pairs for r in (a, b)):
+            continue  # a record from before the design's accounting was reported
+        growth = [b[key] / a[key] for _, a, b in pairs]
+        out.append(Verdict(f"ray traffic grows about tenfold with treelets (5-20x, bytes per frame), on {accounting}",
+                           all(5 <= g <= 20 for g in growth),
+                           ", ".join(f"{_label(*k)} x{g:.1f}" for (k, _, _), g in zip(pairs, growth))))
     ok, rows = True, []
     for l2 in (False, True):
         t, c = by[("tail", l2, True)], by[("continuation", l2, True)]

@@ -15,7 +15,7 @@ import numpy as np
 from rtecl.engine.report import FIGURES
 from rtecl.study.claims import check
 from rtecl.study.plotting import colours, save
-from rtecl.study.published import CONFERENCE, consistent
+from rtecl.study.published import COMPARED_WITH, CONFERENCE, consistent
 
 #: The rows of SPEC §6's tables: (record key, format, scale, the unit shown scaled, a note), the
 #: labels from rtecl.engine.report.FIGURES.
@@ -26,11 +26,13 @@ ROWS = (
     ("l2_bw_vertices_gbs", "{:.1f}", 1, None, None), ("l2_bw_nodes_gbs", "{:.1f}", 1, None, None),
     ("ray_gb_per_frame", "{:.3g}", 1, None, "published: ray bandwidth"),
     ("mem_bw_published_reading", "{:.1f}", 1, None, "published: memory bandwidth"),
+    ("ray_gb_frame_published_reading", "{:.3g}", 1, None, "published: ray bandwidth, the design's accounting"),
+    ("mem_bw_design_accounting", "{:.1f}", 1, None, "published: memory bandwidth, the design's accounting"),
+    ("crossings_per_ray", "{:.2f}", 1, None, None),
     ("ray_bw_gbs", "{:.1f}", 1, None, None), ("fill_bw_gbs", "{:.2f}", 1, None, None),
     ("mem_bw_gbs", "{:.1f}", 1, None, "fills + rays"),
     ("latency_cycles", "{:.2f}", 1e-6, "Mcycles", None), ("rays_in_flight_mean", "{:,.0f}", 1, None, None),
     ("queue_switches", "{:,.0f}", 1, None, None), ("avg_queue_size", "{:.0f}", 1, None, None),
-    ("crossings_per_ray", "{:.2f}", 1, None, None),
     ("throughput_mrays", "{:.1f}", 1, None, None),
 )
 
@@ -44,10 +46,18 @@ READING = (
     "Ray traffic counts every queue record each time it crosses main memory, in each direction, at "
     "its hardware size (README). The published \"ray bandwidth\" behaves as GB per frame (SPEC §5), "
     "so it stands beside our GB per frame; the published \"memory bandwidth\" is per-second fills "
-    "plus that column, so it stands beside ours computed the same way. Consistent units (fills and "
-    "rays per second) are in the rows below them.")
+    "plus that column, so it stands beside ours computed the same way. The design's accounting (issue "
+    "13/16: a 32 B record counted once per store into a queue, the one reading that gives the column "
+    "without treelets exactly) stands beside the same columns. Consistent units (fills and rays per "
+    "second) are in the rows below them.")
 
 ACCELS = ("bkd", "nbvh", "cbvh")
+
+
+def tree(rec) -> str:
+    """The structure a run's study asked for: under a preset (``rtecl reproduce --preset``) the
+    design's B-KD tree may be laid out as the preset says (bkd16), and is still the design's."""
+    return rec.get("study_accel", rec["accel"])
 
 
 def area_aware(rec) -> bool:
@@ -57,13 +67,13 @@ def area_aware(rec) -> bool:
 
 def table_order(rec) -> tuple:
     """Where a run's column goes: by structure, treelets, node cost, shader, L2."""
-    return (ACCELS.index(rec["accel"]), rec["treelets"], area_aware(rec), rec["shader"] != "continuation", rec["l2"])
+    return (ACCELS.index(tree(rec)), rec["treelets"], area_aware(rec), rec["shader"] != "continuation", rec["l2"])
 
 
 TABLES = (
-    ("Table 1: B-KD tree, no treelets", lambda r: r["accel"] == "bkd" and not r["treelets"] and not area_aware(r)),
+    ("Table 1: B-KD tree, no treelets", lambda r: tree(r) == "bkd" and not r["treelets"] and not area_aware(r)),
     ("Table 2: B-KD tree, treelets and the lazy scheduler",
-     lambda r: r["accel"] == "bkd" and r["treelets"] and not area_aware(r)),
+     lambda r: tree(r) == "bkd" and r["treelets"] and not area_aware(r)),
     ("Table 3: structures compared, tail shaders with treelets (one cycle per node test, and "
      "area-aware: 4 plane tests per cycle)", lambda r: r["shader"] == "tail" and r["treelets"]),
 )
@@ -72,8 +82,10 @@ TABLES = (
 def _cell(rec, key, fmt, scale, published):
     v = rec.get(key)
     ours = "-" if v is None else fmt.format(v * scale)
-    if published and key in published:
-        return f"{ours} ({fmt.format(published[key] * scale)})"
+    # The design's accounting of ray traffic stands beside the same published column.
+    pub_key = {ours_: theirs for theirs, ours_ in COMPARED_WITH.items()}.get(key, key)
+    if published and pub_key in published:
+        return f"{ours} ({fmt.format(published[pub_key] * scale)})"
     return ours
 
 
@@ -85,14 +97,14 @@ def column(rec) -> str:
 
 
 def _published(scene, rec):
-    if scene != "conference" or rec["accel"] != "bkd" or area_aware(rec):
+    if scene != "conference" or tree(rec) != "bkd" or area_aware(rec):
         return None
     return CONFERENCE.get((rec["shader"], rec["l2"], rec["treelets"]))
 
 
 def design_records(recs: list[dict]) -> dict | None:
     """The eight B-KD runs of the design's study by (shader, l2, treelets), if all are there."""
-    by = {(r["shader"], r["l2"], r["treelets"]): r for r in recs if r["accel"] == "bkd" and not area_aware(r)}
+    by = {(r["shader"], r["l2"], r["treelets"]): r for r in recs if tree(r) == "bkd" and not area_aware(r)}
     return by if len(by) == 8 else None
 
 
@@ -138,7 +150,7 @@ MARKERS = "osD^vP*Xhp<>"
 def _published_figures(rec):
     """The published figures of a record's configuration (Conference, B-KD), with the values
     SPEC §5's reading implies in consistent units."""
-    if rec["scene"] != "conference" or rec["accel"] != "bkd" or area_aware(rec):
+    if rec["scene"] != "conference" or tree(rec) != "bkd" or area_aware(rec):
         return None
     pub = CONFERENCE.get((rec["shader"], rec["l2"], rec["treelets"]))
     return {**pub, **consistent(pub)} if pub else None
@@ -250,7 +262,7 @@ def _traffic_per_frame(records, scenes, out, plt, Patch):
     groups = [("continuation", False), ("continuation", True), ("tail", False), ("tail", True)]
     for ax, s in zip(axes[:, 0], scenes):
         recs = {(r["shader"], r["l2"], r["treelets"]): r for r in records
-                if r["scene"] == s and r["accel"] == "bkd" and not area_aware(r)}
+                if r["scene"] == s and tree(r) == "bkd" and not area_aware(r)}
         for g, (sh, l2) in enumerate(groups):
             slot = 0
             for key, _, hue in kinds:

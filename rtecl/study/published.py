@@ -65,3 +65,55 @@ def consistent(figures: dict) -> dict:
 
 
 CONFERENCE = {**{k + (False,): v for k, v in _PLAIN.items()}, **{k + (True,): v for k, v in _TREELETS.items()}}
+
+
+#: Issue 13/16's tolerance of a published cell: hit rates within 10 points, the rest within 35%.
+HIT_POINTS, RELATIVE = 10.0, 0.35
+
+#: The cells the design's unpublished inputs are read from (calibration), not validated on: the
+#: L1 bandwidths (through bytes per ray), the latency without treelets (through rays in flight)
+#: and the ray column (through the design's accounting) of every configuration: 28 of 88.
+CALIBRATION_KEYS = ("l1_bw_vertices_gbs", "l1_bw_nodes_gbs", "ray_gb_per_frame")
+CALIBRATION_PLAIN_KEYS = ("latency_cycles",)
+
+#: Which of our figures a published cell is compared with: the published ray and memory columns
+#: follow the design's accounting of ray traffic (rtecl.engine.report.DESIGN_RECORD_BYTES).
+COMPARED_WITH = {"ray_gb_per_frame": "ray_gb_frame_published_reading",
+                 "mem_bw_published_reading": "mem_bw_design_accounting"}
+
+
+def cells() -> list[tuple[tuple, str, float]]:
+    """Every published Conference cell: ((shader, l2, treelets), record key, value); 88."""
+    return [(config, key, value) for config, figures in CONFERENCE.items() for key, value in figures.items()]
+
+
+def calibration(config: tuple, key: str) -> bool:
+    """Whether cell (config, key) is a calibration cell (``CALIBRATION_KEYS``)."""
+    return key in CALIBRATION_KEYS or (key in CALIBRATION_PLAIN_KEYS and not config[2])
+
+
+def within(key: str, ours: float | None, published: float) -> bool:
+    """Whether ``ours`` is within issue 13/16's tolerance of the published ``published``."""
+    if ours is None:
+        return False
+    if key.startswith(("l1_hit", "l2_hit")):
+        return abs(ours - published) <= HIT_POINTS
+    return abs(ours - published) <= RELATIVE * abs(published)
+
+
+def invariants(figures: dict) -> dict:
+    """The machine-independent figures a configuration's published cells imply: L1 node and
+    vertex bytes per ray (bandwidth over throughput), and rays in flight (Little's law: latency
+    x throughput, at SPEC's 2 GHz)."""
+    tput = figures["throughput_mrays"] * 1e6
+    return {"node_bytes_per_ray": figures["l1_bw_nodes_gbs"] * 1e9 / tput,
+            "vertex_bytes_per_ray": figures["l1_bw_vertices_gbs"] * 1e9 / tput,
+            "rays_in_flight_mean": figures["latency_cycles"] * tput / 2e9}
+
+
+def implied_crossings(figures: dict) -> float:
+    """Treelet crossings per ray that the published ray column implies under the design's
+    accounting: one 32 B store per ray into the input queue and one per crossing."""
+    from rtecl.engine.report import DESIGN_RECORD_BYTES
+
+    return figures["ray_gb_per_frame"] * 1e9 / DESIGN_RECORD_BYTES / FRAME_RAYS - 1

@@ -13,6 +13,13 @@ Studies (``STUDIES``), per scene:
 - ``formats``, issue 10's node and vertex formats: tail shaders with L2 (off, on) x treelets (off,
   on) on every structure of ``FORMAT_ACCELS`` with each vertex layout (``copies``, ``indexed``):
   48 runs.
+- ``fidelity``, issue 13/16: the design's unpublished inputs (AO length, camera view, AO sample
+  pattern, node layout, the B-KD build's cost ratio and split rule, the triangle record, the
+  input queue's capacity), each varied alone from the defaults (``sweep``), under tail and
+  continuation shaders with L2 and treelets off (``sweep``).
+- ``calibration``, issue 13/16: every combination of the node layout, the vertex layout, the AO
+  length and the sample pattern (``CALIBRATION_GRID``) under both shader models, L2 and treelets
+  off: 80 runs, from which ``rtecl.study.calibration`` selects the preset's values.
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ import dataclasses
 
 #: Scenes of each study when none are given (the design's optional ones when a user has them).
 DEFAULT_SCENES = {"design": ("conference", "sponza", "sibenik", "foliage"), "units": ("conference", "foliage"),
-                  "formats": ("conference", "sponza", "foliage")}
+                  "formats": ("conference", "sponza", "foliage"), "fidelity": ("conference",),
+                  "calibration": ("conference",)}
 OPTIONAL_SCENES = ("fairyforest", "kitchen")
 
 #: Quick mode: every run at this resolution (a smoke test of the whole campaign).
@@ -67,13 +75,30 @@ class Run:
     shader: str
     options: tuple = ()
     vertex_layout: str = DEFAULT_VERTEX_LAYOUT
+    #: BuildParams fields besides the vertex layout (name, value pairs)
+    build: tuple = ()
+    #: AOParams fields besides spp (name, value pairs): the AO length, the sample pattern
+    workload: tuple = ()
+    #: the camera: the scene's preset or another of its documented views (rtecl.camera.views)
+    view: str = "preset"
+    #: the preset (rtecl.preset) the run's inputs were taken from, and the structure the study
+    #: asked for before it (a preset may lay the design's B-KD tree out as bkd16)
+    preset: str = ""
+    study_accel: str = ""
 
     @property
     def build_params(self):
-        """The BuildParams of the run's structure (the builders' defaults but the vertex layout)."""
+        """The BuildParams of the run's structure (the builders' defaults but the vertex layout
+        and ``build``)."""
         from rtecl.accel import BuildParams
 
-        return BuildParams(vertex_layout=self.vertex_layout)
+        return BuildParams(vertex_layout=self.vertex_layout, **dict(self.build))
+
+    def ao(self, spp: int):
+        """The run's AOParams at ``spp`` rays per pixel."""
+        from rtecl.host.ao import AOParams
+
+        return AOParams(spp=spp, **dict(self.workload))
 
     @property
     def config(self):
@@ -105,7 +130,35 @@ class Run:
                          f"bank{'s' if o['l2_banks'] > 1 else ''}")
         if o.get("trav_planes_per_cycle"):
             words.append(f"area-aware {o['trav_planes_per_cycle']}")
+        if "queue_capacity" in o:
+            words.append(f"queue {o['queue_capacity']:,}")
+        named = [(k.replace("_", " "), v) for k, v in self.build] + [(f"AO {k}", v) for k, v in self.workload]
+        words += [f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in named]
+        if self.view != "preset":
+            words.append(f"view {self.view}")
+        if self.preset:
+            words.append(f"preset {self.preset}")
         return " ".join(words)
+
+
+#: The B-KD layouts a preset may put in place of a study's B-KD tree.
+B_KD_LAYOUTS = ("bkd", "bkd16")
+
+
+def with_preset(run: Run, preset) -> Run:
+    """``run`` with ``preset``'s inputs (an rtecl.preset.Preset) beneath its own: the preset's
+    engine fields, AO settings and build fields where the run sets none, and the preset's B-KD
+    layout in place of the study's B-KD tree."""
+    own = dict(run.options)
+    options = tuple((k, v) for k, v in preset.engine.items() if k not in own) + run.options
+    build = dict(preset.build)
+    layout = build.pop("vertex_layout", None)
+    vertex_layout = layout if layout and run.vertex_layout == DEFAULT_VERTEX_LAYOUT else run.vertex_layout
+    accel = preset.accel if preset.accel in B_KD_LAYOUTS and run.accel == "bkd" else run.accel
+    return dataclasses.replace(run, accel=accel, options=options, vertex_layout=vertex_layout,
+                               build=tuple({**build, **dict(run.build)}.items()),
+                               workload=tuple({**preset.workload, **dict(run.workload)}.items()),
+                               preset=preset.name, study_accel=run.accel)
 
 
 def design_runs(scene: str) -> list[Run]:
@@ -143,4 +196,147 @@ def formats_runs(scene: str) -> list[Run]:
             for accel in FORMAT_ACCELS for layout in VERTEX_LAYOUTS for tl in (False, True) for l2 in (False, True)]
 
 
-STUDIES = {"design": design_runs, "units": unit_runs, "formats": formats_runs}
+#: The fidelity study's sweep (issue 13/16): each of the design's unpublished inputs varied one at
+#: a time from the defaults, as (input, values, how a value becomes a Run's fields). AO lengths are
+#: fractions of the scene's diagonal; queue capacities are ray records.
+AO_LENGTHS = (0.02, 0.05, 0.1, 0.2, 0.5, float("inf"))
+QUEUE_CAPACITIES = (65536, 98304, 131072, 150000, 196608, 262144)
+#: With one triangle per leaf the B-KD build never stops on cost, and the SAH's choice of split
+#: (least A_L n_L + A_R n_R) does not depend on the ratio: these points show that it does not move.
+TRAVERSAL_COSTS = (0.25, 1.0, 4.0)
+FIDELITY_VIEWS = ("preset", "table", "overhead")
+FIDELITY_SHADERS = ("continuation", "tail")
+
+
+#: Each input's value in the defaults (what every other study runs).
+SWEEP_DEFAULTS = {"ao_length": 0.1, "view": "preset", "ao_pattern": "hashed", "node_layout": "bkd",
+                  "traversal_cost": 1.0, "split": "sah", "vertex_layout": "copies", "queue_capacity": 150_000}
+
+
+def sweep_values() -> dict:
+    """The fidelity sweep's values of each input (a sweep file replaces any of them)."""
+    from rtecl.accel.params import SPLITS, VERTEX_LAYOUTS
+    from rtecl.host.sampling import PATTERNS
+
+    return {"ao_length": AO_LENGTHS, "view": FIDELITY_VIEWS, "ao_pattern": PATTERNS, "node_layout": B_KD_LAYOUTS,
+            "traversal_cost": TRAVERSAL_COSTS, "split": SPLITS, "vertex_layout": VERTEX_LAYOUTS,
+            "queue_capacity": QUEUE_CAPACITIES}
+
+
+def point_fields(name: str, value) -> dict:
+    """The Run fields that set input ``name`` to ``value`` (none at its default)."""
+    if value == SWEEP_DEFAULTS[name]:
+        return {}
+    return {"ao_length": lambda: {"workload": (("length", value),)},
+            "ao_pattern": lambda: {"workload": (("pattern", value),)},
+            "view": lambda: {"view": value}, "node_layout": lambda: {"accel": value},
+            "traversal_cost": lambda: {"build": (("traversal_cost", value),)},
+            "split": lambda: {"build": (("split", value),)}, "vertex_layout": lambda: {"vertex_layout": value},
+            "queue_capacity": lambda: {"options": (("queue_capacity", value),)}}[name]()
+
+
+def load_sweep(path) -> dict:
+    """A sweep file: a TOML table of inputs (``SWEEP_DEFAULTS``' names), each a list of values
+    replacing the study's own; every value is checked where it is used, and a bad one is a
+    one-line error naming the file, the input, the value's place and what was expected."""
+    import math
+
+    from rtecl.accel.params import BuildParams
+    from rtecl.engine.config import EngineConfig, tomllib
+    from rtecl.errors import InputError
+    from rtecl.host.ao import AOParams
+
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as e:
+        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{path}: cannot parse as TOML: {e}") from None
+    check = {"ao_length": lambda v: AOParams(length=math.inf if v == "unbounded" else v),
+             "ao_pattern": lambda v: AOParams(pattern=v), "traversal_cost": lambda v: BuildParams(traversal_cost=v),
+             "split": lambda v: BuildParams(split=v), "vertex_layout": lambda v: BuildParams(vertex_layout=v),
+             "queue_capacity": lambda v: EngineConfig(queue_capacity=v)}
+    out = {}
+    for name, values in data.items():
+        if name not in SWEEP_DEFAULTS:
+            raise InputError(f"{path}: unknown input {name!r}; expected one of {', '.join(SWEEP_DEFAULTS)}")
+        if not isinstance(values, list) or not values:
+            raise InputError(f"{path}: {name}: expected a non-empty list of values")
+        for i, v in enumerate(values):
+            where = f"{path}: {name}[{i}] = {v!r}"
+            if name in ("view", "node_layout"):
+                allowed = B_KD_LAYOUTS if name == "node_layout" else None
+                if not isinstance(v, str) or (allowed and v not in allowed):
+                    raise InputError(f"{where}: expected " + (f"one of {', '.join(allowed)}" if allowed
+                                                             else "a view name (rtecl/scenes/views.toml)"))
+                continue
+            try:
+                check[name](v)
+            except (InputError, TypeError) as e:
+                raise InputError(f"{where}: {e}") from None
+        out[name] = tuple(math.inf if v == "unbounded" else v for v in values)
+    return out
+
+
+def sweep(scene: str, values: dict | None = None) -> list[tuple[str, object, dict]]:
+    """The fidelity sweep's points: (input, value, Run fields), one input changed at a time from
+    the defaults; ``values`` (a sweep file's) replaces the study's values of the inputs it names.
+    Views the scene does not document are left out; an input's default is always a point."""
+    from rtecl.camera import views
+
+    chosen = {**sweep_values(), **(values or {})}
+    documented = views(scene)
+    pts = []
+    for name, vals in chosen.items():
+        for v in dict.fromkeys((SWEEP_DEFAULTS[name],) + tuple(vals)):
+            if name == "view" and v != "preset" and v not in documented:
+                continue
+            pts.append((name, v, point_fields(name, v)))
+    return pts
+
+
+def fidelity_point(scene: str, shader: str, fields: dict) -> Run:
+    """One sweep point's run: the B-KD tree, L2 and treelets off, ``fields`` changed."""
+    base = {"accel": "bkd", "options": ()}
+    base.update(fields)
+    return Run(scene, base.pop("accel"), shader, (("l2", False), ("treelets", False)) + base.pop("options"), **base)
+
+
+def fidelity_runs(scene: str, values: dict | None = None) -> list[Run]:
+    """The fidelity study's runs of one scene: every sweep point (``values``: a sweep file's)
+    under both shader models, L2 and treelets off (the per-ray invariants are the same in all
+    eight configurations)."""
+    runs = [fidelity_point(scene, sh, fields) for sh in FIDELITY_SHADERS for _, _, fields in sweep(scene, values)]
+    return list(dict.fromkeys(runs))
+
+
+#: The calibration grid (issue 13/16): every combination of the inputs the one-at-a-time sweep
+#: shows to move the per-ray bytes, read against the published invariants (rtecl.study.calibration).
+CALIBRATION_GRID = (("node_layout", ("bkd", "bkd16")), ("vertex_layout", ("copies", "indexed")),
+                    ("ao_length", (0.01, 0.02, 0.03, 0.05, 0.1)), ("ao_pattern", ("hashed", "stratified")))
+
+
+def calibration_point(scene: str, shader: str, values: dict) -> Run:
+    """The run of one grid point ``values`` (input: value): the B-KD tree, L2 and treelets off."""
+    workload = tuple((k, v) for k, v, default in (("length", values["ao_length"], 0.1),
+                                                  ("pattern", values["ao_pattern"], "hashed")) if v != default)
+    return Run(scene, values["node_layout"], shader, (("l2", False), ("treelets", False)),
+               vertex_layout=values["vertex_layout"], workload=workload)
+
+
+def calibration_grid() -> list[dict]:
+    """Every point of ``CALIBRATION_GRID`` as {input: value}."""
+    import itertools
+
+    names = [n for n, _ in CALIBRATION_GRID]
+    return [dict(zip(names, combo)) for combo in itertools.product(*(v for _, v in CALIBRATION_GRID))]
+
+
+def calibration_runs(scene: str) -> list[Run]:
+    """The calibration study's runs of one scene: every grid point under both shader models."""
+    return [calibration_point(scene, sh, v) for v in calibration_grid() for sh in FIDELITY_SHADERS]
+
+
+STUDIES = {"design": design_runs, "units": unit_runs, "formats": formats_runs, "fidelity": fidelity_runs,
+           "calibration": calibration_runs}
