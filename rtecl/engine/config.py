@@ -69,6 +69,18 @@ def positive(name: str) -> bool:
     return _FLOATS[name]
 
 
+def read_toml(path) -> dict:
+    """The tables of TOML file ``path``; one that cannot be read or parsed is a one-line error
+    naming it."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except OSError as e:
+        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{path}: cannot parse as TOML: {e}") from None
+
+
 def _field(default, unit, help):
     return dataclasses.field(default=default, metadata={"unit": unit, "help": help})
 
@@ -309,13 +321,7 @@ class EngineConfig:
     def toml_fields(cls, path) -> dict:
         """The fields of a TOML file of field names, at top level or all under an [engine]
         table; an unknown name is an error naming the file."""
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except OSError as e:
-            raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(f"{path}: cannot parse as TOML: {e}") from None
+        data = read_toml(path)
         if set(data) == {"engine"} and isinstance(data["engine"], dict):
             data = data["engine"]
         names = [f.name for f in dataclasses.fields(cls)]

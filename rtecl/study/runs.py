@@ -242,17 +242,11 @@ def load_sweep(path) -> dict:
     import math
 
     from rtecl.accel.params import BuildParams
-    from rtecl.engine.config import EngineConfig, tomllib
+    from rtecl.engine.config import EngineConfig, read_toml
     from rtecl.errors import InputError
     from rtecl.host.ao import AOParams
 
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as e:
-        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: cannot parse as TOML: {e}") from None
+    data = read_toml(path)
     check = {"ao_length": lambda v: AOParams(length=math.inf if v == "unbounded" else v),
              "ao_pattern": lambda v: AOParams(pattern=v), "traversal_cost": lambda v: BuildParams(traversal_cost=v),
              "split": lambda v: BuildParams(split=v), "vertex_layout": lambda v: BuildParams(vertex_layout=v),
