@@ -181,7 +181,7 @@ def _record(shader, node, vertex, **inputs):
     """A record with the figures the calibration reads and the inputs it groups by."""
     rec = {"shader": shader, "accel": inputs.get("node_layout", "bkd"),
            "vertex_layout": inputs.get("vertex_layout", "copies"), "ao_length": inputs.get("ao_length", 0.1),
-           "ao_pattern": inputs.get("ao_pattern", "hashed"), "config": {"queue_capacity": 1 << 18},
+           "ao_pattern": inputs.get("ao_pattern", "hashed"), "config": {"queue_capacity": runs.SWEEP_DEFAULTS["queue_capacity"]},
            "node_bytes_per_ray": node, "vertex_bytes_per_ray": vertex, "l1_hit_nodes": 0, "l1_hit_vertices": 0}
     return rec
 
