@@ -268,3 +268,35 @@ def test_reproduce_fidelity_end_to_end(tmp_path, monkeypatch):
     text = (tmp_path / "o" / "tables.md").read_text()
     assert "## continuation" in text and "| queue_capacity | 150000 |" in text
     assert (tmp_path / "o" / "fidelity.png").stat().st_size > 10_000
+
+
+def test_reproduce_calibration_end_to_end(tmp_path):
+    """The calibration grid on the built-in scene: every point under both shader models, ranked,
+    one selected, the plot written."""
+    main(["reproduce", "--study", "calibration", "--quick", "--scenes", "tiny", "--jobs", "1", "--out", str(tmp_path)])
+    recs = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
+    assert len(recs) == 2 * len(runs.calibration_grid()) == 80
+    pts = calibration.ranked(recs)
+    assert len(pts) == 40 and [j for _, j, _ in pts] == sorted(j for _, j, _ in pts)
+    point, _ = calibration.select(recs)
+    text = (tmp_path / "tables.md").read_text()
+    assert text.count("\n| bkd") == 40 and f"Selected: node_layout {point[0]}, vertex_layout {point[1]}" in text
+    assert (tmp_path / "calibration.png").stat().st_size > 10_000
+
+
+def test_reproduce_with_a_preset_takes_its_inputs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.toml").write_text("\n".join(f"{k} = [{json.dumps(v)}]" for k, v in runs.SWEEP_DEFAULTS.items()) + "\n")
+    main(["reproduce", "--study", "fidelity", "--sweep", "s.toml", "--preset", "seed2010", "--scenes", "tiny",
+          "--quick", "--jobs", "1", "--out", "o"])
+    p = load("seed2010")
+    for rec in (json.loads(line) for line in (tmp_path / "o" / "results.jsonl").read_text().splitlines()):
+        assert (rec["accel"], rec["study_accel"], rec["preset"]) == (p.accel, "bkd", "seed2010")
+        assert rec["vertex_layout"] == p.build["vertex_layout"] and rec["ao_length"] == p.workload["length"]
+        assert rec["config"]["queue_capacity"] == p.engine["queue_capacity"] and rec["label"].endswith("preset seed2010")
+
+
+def test_a_sweep_files_view_must_exist():
+    with pytest.raises(InputError, match="sweep: view 'tabel': scene conference documents no such view; its views: "
+                                         "preset, table, overhead"):
+        runs.sweep("conference", {"view": ("tabel",)})

@@ -276,7 +276,8 @@ def load_sweep(path) -> dict:
 def sweep(scene: str, values: dict | None = None) -> list[tuple[str, object, dict]]:
     """The fidelity sweep's points: (input, value, Run fields), one input changed at a time from
     the defaults; ``values`` (a sweep file's) replaces the study's values of the inputs it names.
-    Views the scene does not document are left out; an input's default is always a point."""
+    The study's own views that the scene does not document are left out (a sweep file's are an
+    error); an input's default is always a point."""
     from rtecl.camera import views
 
     chosen = {**sweep_values(), **(values or {})}
@@ -285,6 +286,12 @@ def sweep(scene: str, values: dict | None = None) -> list[tuple[str, object, dic
     for name, vals in chosen.items():
         for v in dict.fromkeys((SWEEP_DEFAULTS[name],) + tuple(vals)):
             if name == "view" and v != "preset" and v not in documented:
+                if v in (values or {}).get("view", ()):  # a sweep file's view must exist
+                    from rtecl.errors import InputError
+
+                    raise InputError(f"sweep: view {v!r}: scene {scene} documents no such view; its views: "
+                                     f"{', '.join(dict.fromkeys(['preset', *documented]))} "
+                                     f"(rtecl/scenes/views.toml)")
                 continue
             pts.append((name, v, point_fields(name, v)))
     return pts
