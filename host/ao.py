@@ -29,6 +29,14 @@ class AOParams:
     background: float = 0.0  #: value of pixels whose primary ray misses
     seed: int = 0  #: 0 to 2^64 - 1
     pattern: str = "hashed"  #: how samples lie on the hemisphere (rtecl.host.sampling.PATTERNS)
+    #: which rays a tail shader stores side by side, so that a thread of 4 takes them together
+    #: (``PACKETS``): ``pixel``, a primary hit's samples in order (4 samples of one pixel);
+    #: ``interleaved``, sample k of 4 neighbouring pixels (a row's pixels 4m..4m+3), stored when
+    #: the last of the 4 primary results comes back
+    packets: str = "pixel"
+
+    #: The packet formations (``packets``).
+    PACKETS: ClassVar[tuple[str, ...]] = ("pixel", "interleaved")
 
     #: Most AO rays per pixel: the engine packs a ray's spawn count in 15 bits (SpawnWord).
     MAX_SPP: ClassVar[int] = SpawnWord.MAX
@@ -48,6 +56,8 @@ class AOParams:
                                  f"{'number (inf: unbounded)' if name == 'length' else 'finite number'}")
         if self.pattern not in PATTERNS:
             raise InputError(f"AO pattern={self.pattern!r}: expected one of {', '.join(PATTERNS)}")
+        if self.packets not in self.PACKETS:
+            raise InputError(f"AO packets={self.packets!r}: expected one of {', '.join(self.PACKETS)}")
         if self.pattern == "stratified" and round(self.spp ** 0.5) ** 2 != self.spp:
             raise InputError(f"AO pattern=stratified with spp={self.spp}: expected a square number of samples "
                              f"(one per cell of a g x g grid: 4, 9, 16, ...)")

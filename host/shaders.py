@@ -15,7 +15,7 @@ import numpy as np
 
 from rtecl import layouts as L
 from rtecl import queues as Q
-from rtecl.errors import RteclError
+from rtecl.errors import InputError, RteclError
 from rtecl.host.ao import AOParams, ao_image, ao_sample_rays, pixel_sample_rays, surface_frames
 from rtecl.scene import Scene
 
@@ -161,7 +161,7 @@ class AOShader:
                 self.scene, self.primary, self.t, self.prim, hit_pix, self.params)
         # Positions in ``results`` (the order they left the engine): new rays go out in it.
         prim_pos, ao_pos = np.flatnonzero(is_primary)[hit_first], np.flatnonzero(~is_primary)
-        return self._spawn(hit_pix, prim_pos, owner, ao_pos, cycle)
+        return self._spawn(hit_pix, prim_pos, owner, ao_pos, cycle, pix, np.flatnonzero(is_primary))
 
     def _ao(self, pixels: np.ndarray, samples: np.ndarray, cycles: np.ndarray):
         """Records of AO sample ``samples[k]`` of pixel ``pixels[k]`` (primary hits only), and
@@ -183,14 +183,26 @@ class AOShader:
 
 class TailShader(AOShader):
     """Tail recursion: a primary hit fires all its AO rays at once; no shader runs on an AO
-    miss, and an AO hit only subtracts its weight."""
+    miss, and an AO hit only subtracts its weight. With ``params.packets`` ``interleaved``,
+    the 4 neighbouring pixels of a group (``GROUP``) fire theirs together when the last of their
+    primary results comes back, sample k of each side by side."""
 
     name = "tail"
+
+    #: Pixels whose samples an interleaved tail shader stores side by side: a thread's 4 rays.
+    GROUP = 4
 
     def __init__(self, scene, primary, params):
         super().__init__(scene, primary, params)
         # What a result makes the shader store: a primary hit its AO rays, an AO ray nothing.
         self.spawn_primary, self.spawn_ao = Q.SpawnWord.make(params.spp, 0), Q.SpawnWord.make(0, 0)
+        if params.packets == "interleaved":
+            # Which result completes its group depends on the order results come back in: a
+            # primary result makes the shader store the group's rays or none, at most 4 pixels'
+            # (3 others' if it missed), so the engine knows a bound, and nothing is prepared.
+            g = self.GROUP
+            self.spawn_primary = Q.SpawnWord.make(g * params.spp, (g - 1) * params.spp, bound=True)
+            self.can_prepare = False
 
     def _unfinished(self, pixels):
         # Pixels whose primary result the shader has not seen: the rest spawned all they do.
@@ -200,9 +212,35 @@ class TailShader(AOShader):
         # A primary hit stores all its samples; an AO ray stores nothing.
         return hit_pixels, block
 
-    def _spawn(self, hit_pixels, hit_pos, ao_owner, ao_pos, cycle):
+    def _spawn(self, hit_pixels, hit_pos, ao_owner, ao_pos, cycle, primary_pixels, primary_pos):
+        if self.params.packets == "interleaved":
+            return self._spawn_groups(primary_pixels, primary_pos, cycle)
         records = sample_records(self, self.origin[hit_pixels], self.normal[hit_pixels], hit_pixels)
         return records, np.repeat(cycle[hit_pos], self.params.spp)
+
+    def _spawn_groups(self, pixels, pos, cycle):
+        """The rays of every group whose last primary result is among ``pixels`` (at ``pos`` in
+        the batch): per group, in the order of the results that completed them, sample k of
+        each of its pixels that hit, k = 0, 1, ..."""
+        g, n, spp = self.GROUP, self.n_pixels, self.params.spp
+        groups = np.unique(pixels // g)
+        members = groups[:, None] * g + np.arange(g)
+        inside = members < n
+        done = np.where(inside, self.primary_done[np.minimum(members, n - 1)], True).all(axis=1)
+        groups, members, inside = groups[done], members[done], inside[done]
+        # The result that completed a group: the latest of its pixels' in this batch.
+        last = np.full(n, -1, np.int64)
+        np.maximum.at(last, pixels, pos)
+        completing = last[np.minimum(members, n - 1)].max(axis=1, initial=-1, where=inside)
+        order = np.argsort(completing, kind="stable")
+        members, inside, completing = members[order], inside[order], completing[order]
+        hit = inside & (self.prim[np.minimum(members, n - 1)] >= 0)
+        # Sample-major within a group: (pixel 0, sample 0), (pixel 1, sample 0), ...
+        pix = np.repeat(members[:, None, :], spp, axis=1)
+        smp = np.broadcast_to(np.arange(spp)[None, :, None], pix.shape)
+        keep = np.repeat(hit[:, None, :], spp, axis=1)
+        when = np.broadcast_to(completing[:, None, None], pix.shape)
+        return self._ao(pix[keep], smp[keep], cycle[when[keep]])
 
 
 class ContinuationShader(AOShader):
@@ -212,6 +250,9 @@ class ContinuationShader(AOShader):
     name = "continuation"
 
     def __init__(self, scene, primary, params, in_flight: int = 1):
+        if params.packets != "pixel":
+            raise InputError(f"AO packets={params.packets!r}: continuation shaders already give a thread the "
+                             "rays of 4 pixels (one each); packets applies to tail shaders")
         super().__init__(scene, primary, params)
         self.in_flight = max(1, min(int(in_flight), params.spp))
         self.next_sample = np.zeros(self.n_pixels, np.int64)
@@ -243,7 +284,7 @@ class ContinuationShader(AOShader):
         more = (samples + 1 < self.params.spp).astype(np.int64)
         return Q.SpawnWord.make(more, more)
 
-    def _spawn(self, hit_pixels, hit_pos, ao_owner, ao_pos, cycle):
+    def _spawn(self, hit_pixels, hit_pos, ao_owner, ao_pos, cycle, primary_pixels, primary_pos):
         first = np.repeat(hit_pixels, self.in_flight)
         first_k = np.tile(np.arange(self.in_flight), len(hit_pixels))
         self.next_sample[hit_pixels] = self.in_flight

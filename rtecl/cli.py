@@ -109,6 +109,10 @@ def ao_frame_options(f):
                      help="Where a pixel's AO samples lie: hashed (independent directions), stratified "
                           "(one per cell of a g x g grid, spp = g*g, a thread's 4 in neighbouring cells), "
                           "packet-floor (each 4 consecutive samples share one direction: the coherence floor)."),
+        click.option("--ao-packets", type=click.Choice(("pixel", "interleaved")), default="pixel", show_default=True,
+                     help="Tail shaders: which rays go side by side into the queue, so that a thread takes them "
+                          "together: pixel (4 samples of one pixel) or interleaved (sample k of 4 neighbouring "
+                          "pixels, stored when the last of their primary results comes back)."),
     ]):
         f = opt(f)
     return f
@@ -332,7 +336,7 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, spli
 @build_options
 @format_options
 @device_option
-def render(scene_name, accel, spp, width, height, seed, ao_length, ao_pattern, out_path, bins, split, leaf_size, cache_dir,
+def render(scene_name, accel, spp, width, height, seed, ao_length, ao_pattern, ao_packets, out_path, bins, split, leaf_size, cache_dir,
            two_level, vertex_layout, device):
     """Render an ambient-occlusion image (1 primary ray + SPP AO rays per pixel)."""
     import dataclasses
@@ -348,7 +352,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, ao_pattern, o
     check_image_path(out_path, "--out")
     check_output(out_path, "--out")
     _check_cache_dir(cache_dir)
-    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern)
+    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern, packets=ao_packets)
     rt = runtime(device)
     sc = load_scene(scene_name)
     cam = camera_for(sc)
@@ -398,7 +402,7 @@ def render(scene_name, accel, spp, width, height, seed, ao_length, ao_pattern, o
 @build_options
 @format_options
 @device_option
-def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, ao_pattern, batch, config_path,
+def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, ao_pattern, ao_packets, batch, config_path,
              preset, shading, parts, model, json_path, image_path, stats_path, bins, split, leaf_size, cache_dir, two_level,
              vertex_layout, device, **engine):
     """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
@@ -419,10 +423,10 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     if image_path:
         check_image_path(image_path, "--image")
     _check_cache_dir(cache_dir)
-    chosen = preset_inputs(preset, accel=accel, ao_length=ao_length, ao_pattern=ao_pattern, bins=bins,
-                            vertex_layout=vertex_layout)
-    accel, ao_length, ao_pattern, vertex_layout = (chosen[k] for k in ("accel", "ao_length", "ao_pattern",
-                                                                       "vertex_layout"))
+    chosen = preset_inputs(preset, accel=accel, ao_length=ao_length, ao_pattern=ao_pattern, ao_packets=ao_packets,
+                           bins=bins, vertex_layout=vertex_layout)
+    accel, ao_length, ao_pattern, ao_packets, vertex_layout = (
+        chosen[k] for k in ("accel", "ao_length", "ao_pattern", "ao_packets", "vertex_layout"))
     fields = dict(chosen["engine"])
     if config_path:
         fields.update(EngineConfig.toml_fields(config_path))
@@ -440,7 +444,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
         check_reference_frame(cam.width, cam.height, spp)
     img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout,
                  extra=chosen["build"], split=split)
-    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern)
+    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern, packets=ao_packets)
     result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,
                  shading=shading, parts=parts, model=model)
     rec = result.record

@@ -196,6 +196,7 @@ def preset_inputs(preset, **given) -> dict:
     p = load(preset)
     build = dict(p.build)
     taken = {"accel": p.accel, "ao_length": p.workload.get("length"), "ao_pattern": p.workload.get("pattern"),
+             "ao_packets": p.workload.get("packets"),
              "vertex_layout": build.pop("vertex_layout", None)}
     for name, value in taken.items():
         if value is not None and not given_on_command_line(name):

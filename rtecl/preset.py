@@ -1,6 +1,6 @@
 """Presets: named TOML files shipped in the package (``rtecl/presets/NAME.toml``) that set what a
 run's figures depend on besides the scene: the engine (EngineConfig fields), the workload (the
-AO length and sample pattern) and the structure (its name and BuildParams fields).
+AO length, sample pattern and packet formation) and the structure (its name and BuildParams fields).
 
 ``--config`` stays a flat file of EngineConfig fields; a preset has sections because it also sets
 what is not an engine field. Whatever a command's flags give explicitly overrides the preset.
@@ -19,7 +19,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 #: A preset's sections and the keys each takes (engine: every EngineConfig field).
-WORKLOAD_KEYS = {"ao_length": "length", "ao_pattern": "pattern"}
+WORKLOAD_KEYS = {"ao_length": "length", "ao_pattern": "pattern", "ao_packets": "packets"}
 SECTIONS = ("engine", "workload", "structure")
 
 

@@ -67,6 +67,11 @@ EQUIVALENT = {
         "issues 10/16 (device choice, provenance, errors) and 11/16 (the house: modules moved and "
         "split, kernels reorganized): every counter, cycle, channel's bytes, latency histogram and "
         "pixel of the 72-run dump identical"),
+    "0.1.0+54d82db11661": (
+        "0.1.0+eb4d24266476", "d10c372",
+        "issue 13/16: the interleaved packet formation of tail shaders (AOParams.packets, off by "
+        "default) and the TOML reader moved into rtecl.engine.config.read_toml: every counter, cycle, "
+        "channel's bytes, latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+1fabdbe23409": (
         "0.1.0+eb4d24266476", "d10c372",
         "issue 13/16: the TOML reading of an engine config moved into rtecl.engine.config.read_toml, "

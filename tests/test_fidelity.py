@@ -87,7 +87,7 @@ def test_the_shipped_preset_loads_and_names_its_sections():
     ({"cache": {}}, r"x.toml: unknown section \[cache\]"),
     ({"engine": {"treelts": True}}, r"x.toml: \[engine\] treelts: unknown field"),
     ({"workload": {"ao_length": -1.0}}, r"x.toml: AO length=-1.0"),
-    ({"workload": {"ao_lenght": 0.1}}, r"\[workload\] ao_lenght: unknown field; expected one of ao_length, ao_pattern"),
+    ({"workload": {"ao_lenght": 0.1}}, r"\[workload\] ao_lenght: unknown field; expected one of ao_length, ao_packets, ao_pattern"),
     ({"structure": {"accel": "kd"}}, r"x.toml: \[structure\] accel='kd': expected one of"),
     ({"structure": {"split": "middle"}}, r"x.toml: build parameter split: expected one of sah, spatial-median"),
     ({"engine": {"queue_capacity": 0}}, r"x.toml: engine config: queue_capacity=0"),
@@ -300,3 +300,64 @@ def test_a_sweep_files_view_must_exist():
     with pytest.raises(InputError, match="sweep: view 'tabel': scene conference documents no such view; its views: "
                                          "preset, table, overhead"):
         runs.sweep("conference", {"view": ("tabel",)})
+
+
+def _results(ids, prims, cycles):
+    from rtecl import queues as Q
+
+    r = np.zeros(len(ids), Q.RESULT)
+    r["id"], r["hit"]["prim"], r["cycle"] = ids, prims, cycles
+    r["hit"]["t"] = np.where(np.asarray(prims) >= 0, 1.0, np.inf)
+    return r
+
+
+def test_interleaved_tail_packets_by_hand():
+    """8 pixels in 2 groups, 2 samples each. Batch 1 brings the primaries of pixels 0, 1, 2 (hits):
+    group 0 is not complete, nothing is stored. Batch 2 brings 3 (a miss, at cycle 30), 5, 4, 6, 7
+    (hits, 7 at cycle 70): group 0 is completed by pixel 3 and stores its three hits' samples
+    sample-major, at cycle 30; then group 1, completed by 7, its four, at cycle 70."""
+    from rtecl.host.shaders import TailShader
+    from rtecl.procedural import BUILTIN_SCENES
+
+    sc = BUILTIN_SCENES["tiny"]()
+    primary = np.zeros((8, 8), np.float32)
+    primary[:, 6], primary[:, 7] = -1.0, np.inf
+    sh = TailShader(sc, primary, AOParams(spp=2, packets="interleaved"))
+    assert not sh.can_prepare
+    recs, _ = sh.shade(_results([0, 1, 2], [0, 0, 0], [10, 11, 12]))
+    assert len(recs) == 0
+    recs, cycles = sh.shade(_results([3, 5, 4, 6, 7], [-1, 0, 0, 0, 0], [30, 50, 40, 60, 70]))
+    n = 8
+
+    def ray(p, k):
+        return n + p * 2 + k
+
+    assert recs["id"].tolist() == [ray(0, 0), ray(1, 0), ray(2, 0), ray(0, 1), ray(1, 1), ray(2, 1),
+                                   ray(4, 0), ray(5, 0), ray(6, 0), ray(7, 0), ray(4, 1), ray(5, 1), ray(6, 1),
+                                   ray(7, 1)]
+    assert cycles.tolist() == [30] * 6 + [70] * 8
+    # What a primary result makes the shader store is a bound: its group's rays or none.
+    from rtecl import queues as Q
+
+    assert Q.SpawnWord.counts(sh.spawn_primary) == (8, 6, True)
+
+
+def test_interleaved_packets_keep_the_image_and_every_ray(rt):
+    """The same rays in another order: the image is the pixel formation's bit for bit, every ray
+    submitted finishes, and the engine agrees with the reference model (tail-interleaved in the
+    matrix)."""
+    from rtecl.accel import build
+    from rtecl.camera import camera_for
+    from rtecl.engine import EngineConfig, simulate
+    from rtecl.procedural import BUILTIN_SCENES
+
+    sc = BUILTIN_SCENES["room"](0.02)
+    cam = dataclasses.replace(camera_for(sc), width=13, height=9)
+    img = build(sc, "bkd")
+    a = simulate(sc, img, rt, cam, AOParams(spp=4), EngineConfig(), shader="tail")
+    b = simulate(sc, img, rt, cam, AOParams(spp=4, packets="interleaved"), EngineConfig(), shader="tail")
+    np.testing.assert_array_equal(a.image, b.image)
+    assert b.record["counters"]["rays_finished"] == b.record["counters"]["rays_submitted"] == a.record["rays"]
+    assert b.record["ao_packets"] == "interleaved" and b.record["shading"] == "online"
+    with pytest.raises(InputError, match="continuation shaders already give a thread the rays of 4 pixels"):
+        simulate(sc, img, rt, cam, AOParams(spp=4, packets="interleaved"), EngineConfig(), shader="continuation")

@@ -87,7 +87,8 @@ def _record(scene, image, camera, ao, config, shader, frame, record_bytes, devic
     rec = {
         "scene": scene.name, "triangles": scene.triangle_count, "accel": accel_name(image),
         "vertex_layout": image.vertex_layout.name.lower(), "shader": shader, "l2": config.l2, "treelets": config.treelets, "width": camera.width,
-        "height": camera.height, "spp": ao.spp, "seed": ao.seed, "ao_length": ao.length, "ao_pattern": ao.pattern, "device": device,
+        "height": camera.height, "spp": ao.spp, "seed": ao.seed, "ao_length": ao.length, "ao_pattern": ao.pattern, "ao_packets": ao.packets,
+        "device": device,
         "provenance": provenance,
     }
     if treelets is not None:

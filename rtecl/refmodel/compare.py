@@ -32,6 +32,7 @@ class Case:
     split: str = "sah"
     ao_length: float = 0.1
     ao_pattern: str = "hashed"
+    ao_packets: str = "pixel"
 
     def config(self) -> EngineConfig:
         return EngineConfig(**self.engine)
@@ -87,6 +88,9 @@ MATRIX = [
     Case("spatial-median-bkd16", accel="bkd16", split="spatial-median", engine={"l2": True}),
     Case("stratified-unbounded", spp=4, ao_pattern="stratified", ao_length=float("inf")),
     Case("packet-floor-continuation-short", shader="continuation", spp=4, ao_pattern="packet-floor", ao_length=0.02),
+    Case("tail-interleaved", spp=3, ao_packets="interleaved", size=11),
+    Case("tail-interleaved-treelets-bandwidth", spp=2, ao_packets="interleaved", size=10,
+         engine={"treelets": True, "mem_gbs": 10.0, "queue_capacity": 32}),
     Case("latencies", engine={"mem_latency": 50, "trav_latency": 3, "geom_latency": 5, "geom_cycles_per_ray": 1,
                               "l2": True, "l2_latency": 7}),
     # SPEC §3: treelets, each crossing rule, scheduler and cut, several units, finite bandwidth.
@@ -138,7 +142,8 @@ def frame_inputs(case: Case, seed: int = 0):
     cam = dataclasses.replace(camera_for(sc), width=case.size, height=case.size)
     img = build(sc, case.accel, BuildParams(vertex_layout=case.vertex_layout, max_leaf_size=case.leaf_size,
                                             split=case.split))
-    return sc, img, cam, AOParams(spp=case.spp, seed=seed, length=case.ao_length, pattern=case.ao_pattern)
+    return sc, img, cam, AOParams(spp=case.spp, seed=seed, length=case.ao_length, pattern=case.ao_pattern,
+                                  packets=case.ao_packets)
 
 
 @dataclasses.dataclass

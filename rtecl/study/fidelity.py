@@ -39,7 +39,8 @@ def inputs(rec: dict) -> dict:
     build, workload = rec.get("study_build") or {}, rec.get("study_workload") or {}
     return {"ao_length": rec.get("ao_length", workload.get("length", SWEEP_DEFAULTS["ao_length"])),
             "view": rec.get("view") or "preset",
-            "ao_pattern": rec.get("ao_pattern", workload.get("pattern", SWEEP_DEFAULTS["ao_pattern"])), "node_layout": rec["accel"],
+            "ao_pattern": rec.get("ao_pattern", workload.get("pattern", SWEEP_DEFAULTS["ao_pattern"])),
+            "packets": rec.get("ao_packets", workload.get("packets", SWEEP_DEFAULTS["packets"])), "node_layout": rec["accel"],
             "traversal_cost": build.get("traversal_cost", SWEEP_DEFAULTS["traversal_cost"]),
             "split": build.get("split", SWEEP_DEFAULTS["split"]), "vertex_layout": rec["vertex_layout"],
             "queue_capacity": rec["config"]["queue_capacity"]}

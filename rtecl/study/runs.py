@@ -209,7 +209,7 @@ FIDELITY_SHADERS = ("continuation", "tail")
 
 
 #: Each input's value in the defaults (what every other study runs).
-SWEEP_DEFAULTS = {"ao_length": 0.1, "view": "preset", "ao_pattern": "hashed", "node_layout": "bkd",
+SWEEP_DEFAULTS = {"ao_length": 0.1, "view": "preset", "ao_pattern": "hashed", "packets": "pixel", "node_layout": "bkd",
                   "traversal_cost": 1.0, "split": "sah", "vertex_layout": "copies", "queue_capacity": 150_000}
 
 
@@ -218,7 +218,10 @@ def sweep_values() -> dict:
     from rtecl.accel.params import SPLITS, VERTEX_LAYOUTS
     from rtecl.host.sampling import PATTERNS
 
-    return {"ao_length": AO_LENGTHS, "view": FIDELITY_VIEWS, "ao_pattern": PATTERNS, "node_layout": B_KD_LAYOUTS,
+    from rtecl.host.ao import AOParams
+
+    return {"ao_length": AO_LENGTHS, "view": FIDELITY_VIEWS, "ao_pattern": PATTERNS, "packets": AOParams.PACKETS,
+            "node_layout": B_KD_LAYOUTS,
             "traversal_cost": TRAVERSAL_COSTS, "split": SPLITS, "vertex_layout": VERTEX_LAYOUTS,
             "queue_capacity": QUEUE_CAPACITIES}
 
@@ -229,6 +232,7 @@ def point_fields(name: str, value) -> dict:
         return {}
     return {"ao_length": lambda: {"workload": (("length", value),)},
             "ao_pattern": lambda: {"workload": (("pattern", value),)},
+            "packets": lambda: {"workload": (("packets", value),)},
             "view": lambda: {"view": value}, "node_layout": lambda: {"accel": value},
             "traversal_cost": lambda: {"build": (("traversal_cost", value),)},
             "split": lambda: {"build": (("split", value),)}, "vertex_layout": lambda: {"vertex_layout": value},
@@ -248,7 +252,8 @@ def load_sweep(path) -> dict:
 
     data = read_toml(path)
     check = {"ao_length": lambda v: AOParams(length=math.inf if v == "unbounded" else v),
-             "ao_pattern": lambda v: AOParams(pattern=v), "traversal_cost": lambda v: BuildParams(traversal_cost=v),
+             "ao_pattern": lambda v: AOParams(pattern=v), "packets": lambda v: AOParams(packets=v),
+             "traversal_cost": lambda v: BuildParams(traversal_cost=v),
              "split": lambda v: BuildParams(split=v), "vertex_layout": lambda v: BuildParams(vertex_layout=v),
              "queue_capacity": lambda v: EngineConfig(queue_capacity=v)}
     out = {}
@@ -308,7 +313,9 @@ def fidelity_runs(scene: str, values: dict | None = None) -> list[Run]:
     """The fidelity study's runs of one scene: every sweep point (``values``: a sweep file's)
     under both shader models, L2 and treelets off (the per-ray invariants are the same in all
     eight configurations)."""
-    runs = [fidelity_point(scene, sh, fields) for sh in FIDELITY_SHADERS for _, _, fields in sweep(scene, values)]
+    # Continuation shaders give a thread 4 pixels' rays already: the packet formation is a tail one.
+    runs = [fidelity_point(scene, sh, fields) for sh in FIDELITY_SHADERS for name, value, fields in sweep(scene, values)
+            if not (sh == "continuation" and name == "packets" and value != SWEEP_DEFAULTS["packets"])]
     return list(dict.fromkeys(runs))
 
 
