@@ -41,6 +41,14 @@ class AOParams:
     #: Most AO rays per pixel: the engine packs a ray's spawn count in 15 bits (SpawnWord).
     MAX_SPP: ClassVar[int] = SpawnWord.MAX
 
+    #: How files and flags spell an unbounded ``length``.
+    UNBOUNDED: ClassVar[str] = "unbounded"
+
+    @classmethod
+    def length_from(cls, value):
+        """An AO length as a file gives it: a number, or ``unbounded`` (inf)."""
+        return math.inf if value == cls.UNBOUNDED else value
+
     def __post_init__(self):
         if isinstance(self.spp, bool) or not isinstance(self.spp, int) or not 1 <= self.spp <= self.MAX_SPP:
             raise InputError(f"AO spp={self.spp!r}: expected an integer from 1 to {self.MAX_SPP}")

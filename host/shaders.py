@@ -223,18 +223,18 @@ class TailShader(AOShader):
         the batch): per group, in the order of the results that completed them, sample k of
         each of its pixels that hit, k = 0, 1, ..."""
         g, n, spp = self.GROUP, self.n_pixels, self.params.spp
-        groups = np.unique(pixels // g)
-        members = groups[:, None] * g + np.arange(g)
+        members = np.unique(pixels // g)[:, None] * g + np.arange(g)
         inside = members < n
-        done = np.where(inside, self.primary_done[np.minimum(members, n - 1)], True).all(axis=1)
-        groups, members, inside = groups[done], members[done], inside[done]
+        members = np.minimum(members, n - 1)  # a last, partial group's missing pixels: masked by inside
+        done = np.where(inside, self.primary_done[members], True).all(axis=1)
+        members, inside = members[done], inside[done]
         # The result that completed a group: the latest of its pixels' in this batch.
         last = np.full(n, -1, np.int64)
         np.maximum.at(last, pixels, pos)
-        completing = last[np.minimum(members, n - 1)].max(axis=1, initial=-1, where=inside)
+        completing = last[members].max(axis=1, initial=-1, where=inside)
         order = np.argsort(completing, kind="stable")
         members, inside, completing = members[order], inside[order], completing[order]
-        hit = inside & (self.prim[np.minimum(members, n - 1)] >= 0)
+        hit = inside & (self.prim[members] >= 0)
         # Sample-major within a group: (pixel 0, sample 0), (pixel 1, sample 0), ...
         pix = np.repeat(members[:, None, :], spp, axis=1)
         smp = np.broadcast_to(np.arange(spp)[None, :, None], pix.shape)

@@ -506,10 +506,6 @@ def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, sw
     from rtecl.device import runtime
 
     runtime(device)  # an unknown device fails before any work
-    if preset is not None:
-        from rtecl.preset import load
-
-        load(preset)  # an unknown preset too
     check_output_folder(out_dir, "--out")
     if jobs > MAX_JOBS_PER_CORE * (os.cpu_count() or 1):
         raise InputError(f"--jobs {jobs}: expected at most {MAX_JOBS_PER_CORE * (os.cpu_count() or 1)} "

@@ -191,17 +191,15 @@ def preset_inputs(preset, **given) -> dict:
     out = dict(given, engine={}, build={})
     if preset is None:
         return out
-    from rtecl.preset import load
+    from rtecl.preset import WORKLOAD_KEYS, load
 
     p = load(preset)
     build = dict(p.build)
-    taken = {"accel": p.accel, "ao_length": p.workload.get("length"), "ao_pattern": p.workload.get("pattern"),
-             "ao_packets": p.workload.get("packets"),
-             "vertex_layout": build.pop("vertex_layout", None)}
+    taken = {"accel": p.accel, "vertex_layout": build.pop("vertex_layout", None),
+             **{flag: p.workload.get(field) for flag, field in WORKLOAD_KEYS.items()}}
     for name, value in taken.items():
         if value is not None and not given_on_command_line(name):
             out[name] = value
-    if given.get("bins") is not None:
-        build.pop("bins", None)
+    # The build fields lie beneath the build flags, which the build applies after them (cli._params).
     out.update(engine=p.engine, build=build)
     return out

@@ -77,7 +77,7 @@ def parse(path: str, name: str, data: dict) -> Preset:
                                     for k in structure)):
         if key not in allowed:
             raise InputError(f"{path}: [{section}] {key}: unknown field; expected one of {', '.join(sorted(allowed))}")
-    ao = {WORKLOAD_KEYS[k]: (float("inf") if v == "unbounded" else v) for k, v in workload.items()}
+    ao = {WORKLOAD_KEYS[k]: AOParams.length_from(v) if k == "ao_length" else v for k, v in workload.items()}
     accel = structure.pop("accel", None)
     if accel is not None and accel not in ACCELS:
         raise InputError(f"{path}: [structure] accel={accel!r}: expected one of {', '.join(ACCELS)}")

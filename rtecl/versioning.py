@@ -67,6 +67,12 @@ EQUIVALENT = {
         "issues 10/16 (device choice, provenance, errors) and 11/16 (the house: modules moved and "
         "split, kernels reorganized): every counter, cycle, channel's bytes, latency histogram and "
         "pixel of the 72-run dump identical"),
+    "0.1.0+4bff2aff3cdd": (
+        "0.1.0+eb4d24266476", "d10c372",
+        "issue 13/16's review: an interleaved tail group's pixels clamped once, one spelling of an "
+        "unbounded AO length (AOParams.length_from), on top of the interleaved packets and the shared "
+        "TOML reader: every counter, cycle, channel's bytes, latency histogram and pixel of the 72-run "
+        "dump identical"),
     "0.1.0+54d82db11661": (
         "0.1.0+eb4d24266476", "d10c372",
         "issue 13/16: the interleaved packet formation of tail shaders (AOParams.packets, off by "

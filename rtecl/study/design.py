@@ -79,11 +79,15 @@ TABLES = (
 )
 
 
+#: The published column each of our figures stands beside: its own, or for the design's accounting
+#: of ray traffic the column it is compared with.
+_PUBLISHED_KEY = {ours: theirs for theirs, ours in COMPARED_WITH.items()}
+
+
 def _cell(rec, key, fmt, scale, published):
     v = rec.get(key)
     ours = "-" if v is None else fmt.format(v * scale)
-    # The design's accounting of ray traffic stands beside the same published column.
-    pub_key = {ours_: theirs for theirs, ours_ in COMPARED_WITH.items()}.get(key, key)
+    pub_key = _PUBLISHED_KEY.get(key, key)
     if published and pub_key in published:
         return f"{ours} ({fmt.format(published[pub_key] * scale)})"
     return ours

@@ -208,22 +208,31 @@ FIDELITY_VIEWS = ("preset", "table", "overhead")
 FIDELITY_SHADERS = ("continuation", "tail")
 
 
-#: Each input's value in the defaults (what every other study runs).
-SWEEP_DEFAULTS = {"ao_length": 0.1, "view": "preset", "ao_pattern": "hashed", "packets": "pixel", "node_layout": "bkd",
-                  "traversal_cost": 1.0, "split": "sah", "vertex_layout": "copies", "queue_capacity": 150_000}
+def _defaults() -> dict:
+    from rtecl.accel.params import BuildParams
+    from rtecl.engine.config import EngineConfig
+    from rtecl.host.ao import AOParams
+
+    ao, build = AOParams(), BuildParams()
+    return {"ao_length": ao.length, "view": "preset", "ao_pattern": ao.pattern, "packets": ao.packets,
+            "node_layout": "bkd", "traversal_cost": build.traversal_cost, "split": build.split,
+            "vertex_layout": build.vertex_layout, "queue_capacity": EngineConfig().queue_capacity}
+
+
+#: Each input's value in the defaults (what every other study runs), read from the dataclasses
+#: that define them.
+SWEEP_DEFAULTS = _defaults()
 
 
 def sweep_values() -> dict:
     """The fidelity sweep's values of each input (a sweep file replaces any of them)."""
     from rtecl.accel.params import SPLITS, VERTEX_LAYOUTS
+    from rtecl.host.ao import AOParams
     from rtecl.host.sampling import PATTERNS
 
-    from rtecl.host.ao import AOParams
-
     return {"ao_length": AO_LENGTHS, "view": FIDELITY_VIEWS, "ao_pattern": PATTERNS, "packets": AOParams.PACKETS,
-            "node_layout": B_KD_LAYOUTS,
-            "traversal_cost": TRAVERSAL_COSTS, "split": SPLITS, "vertex_layout": VERTEX_LAYOUTS,
-            "queue_capacity": QUEUE_CAPACITIES}
+            "node_layout": B_KD_LAYOUTS, "traversal_cost": TRAVERSAL_COSTS, "split": SPLITS,
+            "vertex_layout": VERTEX_LAYOUTS, "queue_capacity": QUEUE_CAPACITIES}
 
 
 def point_fields(name: str, value) -> dict:
@@ -243,15 +252,13 @@ def load_sweep(path) -> dict:
     """A sweep file: a TOML table of inputs (``SWEEP_DEFAULTS``' names), each a list of values
     replacing the study's own; every value is checked where it is used, and a bad one is a
     one-line error naming the file, the input, the value's place and what was expected."""
-    import math
-
     from rtecl.accel.params import BuildParams
     from rtecl.engine.config import EngineConfig, read_toml
     from rtecl.errors import InputError
     from rtecl.host.ao import AOParams
 
     data = read_toml(path)
-    check = {"ao_length": lambda v: AOParams(length=math.inf if v == "unbounded" else v),
+    check = {"ao_length": lambda v: AOParams(length=AOParams.length_from(v)),
              "ao_pattern": lambda v: AOParams(pattern=v), "packets": lambda v: AOParams(packets=v),
              "traversal_cost": lambda v: BuildParams(traversal_cost=v),
              "split": lambda v: BuildParams(split=v), "vertex_layout": lambda v: BuildParams(vertex_layout=v),
@@ -274,7 +281,7 @@ def load_sweep(path) -> dict:
                 check[name](v)
             except (InputError, TypeError) as e:
                 raise InputError(f"{where}: {e}") from None
-        out[name] = tuple(math.inf if v == "unbounded" else v for v in values)
+        out[name] = tuple(AOParams.length_from(v) if name == "ao_length" else v for v in values)
     return out
 
 
