@@ -204,7 +204,7 @@ def split_check(sc, img, rt, cam, ao, repeat, exact):
                     for _ in range(repeat)]
             host_s = statistics.median(r["host_s"] for r in runs)
             # The bands of the median run: how evenly the work was cut.
-            bands = "/".join(f"{p['host_s']:.1f}" for p in sorted(runs, key=lambda r: r["host_s"])[len(runs) // 2]["parts_detail"])
+            bands = "/".join(f"{p['host_s']:.1f}" for p in sorted(runs, key=lambda r: r["host_s"])[len(runs) // 2]["approximate"]["bands"])
             a, e = runs[0], ref[0]
             diffs = [f"{a[k] - e[k]:+.2f}pt" for k in SPLIT_POINTS]
             diffs += [f"{(a[k] / e[k] - 1) * 100:+.1f}%" if e[k] else "-" for k in SPLIT_PERCENT]

@@ -105,6 +105,11 @@ class AOShader:
         return queue_records(self.primary[pixels], pixels.astype(np.uint32), any_hit=False,
                              spawn=self.spawn_primary)
 
+    def pixel_of(self, ids: np.ndarray) -> np.ndarray:
+        """The pixel each ray id belongs to (the module's numbering)."""
+        ids = np.asarray(ids, np.int64)
+        return np.where(ids < self.n_pixels, ids, (ids - self.n_pixels) // self.params.spp)
+
     #: Whether every ray this shader stores can be made before the results that spawn it come
     #: back (``prepare``): what it stores for a result depends on that result only through its
     #: ray's primary hit, which a functional trace gives ahead.
@@ -293,11 +298,7 @@ class ContinuationShader(AOShader):
         # in) picks which of the pixel's next samples it emits.
         going = self.next_sample[ao_owner] < self.params.spp
         resumed, resumed_pos = ao_owner[going], ao_pos[going]
-        order = np.argsort(resumed, kind="stable")
-        grouped = resumed[order]
-        rank = np.empty(len(resumed), np.int64)
-        rank[order] = np.arange(len(grouped)) - np.searchsorted(grouped, grouped)
-        k = self.next_sample[resumed] + rank
+        k = self.next_sample[resumed] + arrival_rank(resumed)
         keep = k < self.params.spp
         resumed, k, resumed_pos = resumed[keep], k[keep], resumed_pos[keep]
         np.maximum.at(self.next_sample, resumed, k + 1)
@@ -309,6 +310,16 @@ class ContinuationShader(AOShader):
 
 
 SHADERS = {"tail": TailShader, "continuation": ContinuationShader}
+
+
+def arrival_rank(owners: np.ndarray) -> np.ndarray:
+    """Per entry, how many entries before it have the same owner (a pixel): the rank of a
+    result among its pixel's in the order the results came in."""
+    order = np.argsort(owners, kind="stable")
+    grouped = owners[order]
+    rank = np.empty(len(owners), np.int64)
+    rank[order] = np.arange(len(grouped)) - np.searchsorted(grouped, grouped)
+    return rank
 
 
 class RayStream:

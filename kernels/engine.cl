@@ -88,11 +88,11 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global TreeletEntry *pool_stack, __global QueueChunk *chunks,
                          __global TreeletEntry *lane_stacks,
                          __global ulong *thread_trees, __global const uint *spawn_first,
-                         __global const QueueRay *prepared, const ulong max_cycle)
+                         __global const QueueRay *prepared, __global uint *ray_costs, const ulong max_cycle)
 {
     const Machine mach = {image, l2, channels, counters, unit_regs, event_log, event_count, event_cap,
                           ring, ring_loaded_at, results, treelet_start, queues, tournament, pool, pool_stack,
-                          chunks, spawn_first, prepared};
+                          chunks, spawn_first, prepared, ray_costs};
     const Machine *machine = &mach;
     Unit units[UNITS];
     Waiting waiting[UNITS];

@@ -9,19 +9,27 @@
 #ifndef RTECL_ENGINE_GEOMETRY_H
 #define RTECL_ENGINE_GEOMETRY_H
 #include "engine_cache.h"
+#include "engine_costs.h"
 #include "engine_crossing.h"
 
 /* The 16 B line requests of a geometry pass through the L1 vertex cache (vertices, index
  * records or an instance's matrix rows), from the pass's k-th request on: the cycle all are
  * there (at the earliest when the last is accepted). */
-ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, const uint *addr, uint n, ulong now, uint *k)
+ALWAYS_INLINE ulong fetch_rows(const Machine *machine, const Unit *unit, __global const EngineThread *thread,
+                               const uint *addr, uint n, ulong now, uint *k)
 {
+    const CostMark mark = cost_mark(unit);
     ulong ready = now;
     for (uint i = 0; i < n; ++i) {
         const ulong r = l1_request(machine, unit, L1_VERTEX, addr[i], now, (*k)++);  /* MAX evaluates twice */
         ready = MAX(ready, r);
     }
     COUNT(unit, L1_VERTEX_BYTES) += n * (uint)sizeof(Vertex);  /* a vertex, an index record and a matrix row are 16 B alike */
+#if ATTRIBUTE
+    float near[4], far[4];
+    for (int i = 0; i < 4; ++i) { near[i] = thread->near[i]; far[i] = thread->far[i]; }
+    share_fetch(machine, unit, thread, near, far, mark, COST_VERTEX_BYTES, n * (uint)sizeof(Vertex));
+#endif
     return ready;
 }
 
@@ -60,7 +68,7 @@ ALWAYS_INLINE uint instance_pass(const Machine *machine, const Unit *unit, __loc
     uint k = 0u;
     ulong at = now;  /* when the pass's last request is accepted */
     if (!(thread->flags & TF_FETCHED)) {
-        if (geom_miss(unit, thread, fetch_rows(machine, unit, rows, 3u, now, &k), now, k)) return port_cycles(k);
+        if (geom_miss(unit, thread, fetch_rows(machine, unit, thread, rows, 3u, now, &k), now, k)) return port_cycles(k);
         at = port_cycle(now, k - 1u);
     }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT);
@@ -130,7 +138,7 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, __local E
 #if GEOM_INDEX_FETCH
         if (!(thread->flags & TF_INDEXED)) {
             for (uint t = 0; t < count; ++t) addr[t] = geom_index_addr(machine->image, first + t);
-            const ulong r = fetch_rows(machine, unit, addr, count, now, &k);
+            const ulong r = fetch_rows(machine, unit, thread, addr, count, now, &k);
             thread->flags |= TF_INDEXED;
             if (geom_miss(unit, thread, r, now, k)) {
                 thread->flags &= ~TF_FETCHED;  /* the index records only: the vertices are still to fetch */
@@ -139,7 +147,7 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, __local E
         }
 #endif
         for (uint t = 0; t < count; ++t) geom_vertex_addrs(machine->image, first + t, addr + 3u * t);
-        if (geom_miss(unit, thread, fetch_rows(machine, unit, addr, 3u * count, now, &k), now, k)) return port_cycles(k);
+        if (geom_miss(unit, thread, fetch_rows(machine, unit, thread, addr, 3u * count, now, &k), now, k)) return port_cycles(k);
         at = port_cycle(now, k - 1u);
     }
     thread->flags &= ~(TF_FETCHED | TF_MEMWAIT | TF_INDEXED);
@@ -157,6 +165,7 @@ ALWAYS_INLINE uint geom_pass(const Machine *machine, const Unit *unit, __local E
             if (!(thread->near[i] <= thread->far[i])) continue;
             float th, u, v;
             COUNT(unit, TRIANGLE_TESTS)++;
+            ray_cost(machine, thread->id[i], COST_TRIANGLE_TESTS, COST_SHARE);
             const uint base = thread->inst[i] ? image_instance(machine->image, thread->inst[i] - 1u)->prim_base : 0u;
             const int prim = (int)base + file_prim;
             if (triangle_test(thread->pre + i, vert[0], vert[1], vert[2], thread->tmin[i], MIN(thread->tmax[i], thread->best_t[i]), &th, &u, &v) &&

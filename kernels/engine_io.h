@@ -81,6 +81,7 @@ ALWAYS_INLINE void write_result(const Machine *machine, const Unit *unit, __loca
     pointer_update(machine, RESULT_POINTERS, now);
     COUNT(unit, RAYS_FINISHED)++;
     COUNT(unit, RESULT_CYCLE_SUM) += now;
+    ray_cost(machine, thread->id[k], COST_LATENCY, (uint)now);
     const uint n = thread->hit[k].prim >= 0 ? SPAWN_ON_HIT(w) : SPAWN_ON_MISS(w);
     const uint stored = SPAWN_IS_BOUND(w) ? 0u : store_prepared(machine, state, thread->id[k], n, now);
     if (!stored) {

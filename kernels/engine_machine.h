@@ -56,6 +56,9 @@ typedef struct {
      * shader store (LIST_END: none prepared). */
     __global const uint *spawn_first;
     __global const QueueRay *prepared;
+    /* ATTRIBUTE=1: each ray's costs, RAY_COSTS per ray id (engine_costs.h); a 1-element
+     * placeholder otherwise. */
+    __global uint *ray_costs;
 } Machine;
 
 /* One unit: its registers, its counters, its caches and its threads. */

@@ -11,6 +11,7 @@
  * treelet's queue is the input queue plus the records of rays that come back to it. */
 #ifndef RTECL_ENGINE_QUEUES_H
 #define RTECL_ENGINE_QUEUES_H
+#include "engine_costs.h"
 #include "engine_memory.h"
 #include "engine_tournament.h"
 
@@ -42,6 +43,7 @@ ALWAYS_INLINE void input_queue_admit(const Machine *machine, __local EngineState
         ulong at = machine->ring[k % state->ring_slots].cycle;
         if (k >= state->capacity) at = MAX(at, machine->ring_loaded_at[(k - state->capacity) % state->ring_slots]);
         machine->shared_counters[C_STORE_CYCLE_SUM] += at;
+        ray_cost(machine, machine->ring[k % state->ring_slots].id, COST_LATENCY, (uint)-at);
         shader_store(machine, state, k, at);
     }
 }

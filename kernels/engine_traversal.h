@@ -5,6 +5,7 @@
 #ifndef RTECL_ENGINE_TRAVERSAL_H
 #define RTECL_ENGINE_TRAVERSAL_H
 #include "engine_cache.h"
+#include "engine_costs.h"
 #include "engine_crossing.h"
 
 /* Fetch a node (or, with LEAF_FETCH, a leaf record) through the L1 node cache, every line it
@@ -91,7 +92,9 @@ ALWAYS_INLINE uint trav_pass(const Machine *machine, const Unit *unit, __local E
         } else if (!FETCHED_REF(ref)) {  /* a leaf or an instance: on to geometry */
             thread->state = THREAD_GEOM;
         } else {
+            const CostMark mark = cost_mark(unit);
             const ulong r = fetch_node(machine, unit, ref, now, &lines);
+            share_fetch(machine, unit, thread, near, far, mark, COST_NODE_BYTES, (uint)sizeof(AccelNode));
             tested = port_cycle(now, lines - 1u);
             *busy = port_cycles(lines);
             if (r > tested) {  /* a miss: leave the pipeline, come back when the lines are in */

@@ -16,44 +16,13 @@ from pathlib import Path
 import click
 
 from rtecl.config_options import (FiniteFloat, LazyChoice, accel_names, ao_frame_options, build_options,
-                                  config_overrides, device_option, engine_options, format_options, preset_inputs,
-                                  preset_option, registry)
+                                  device_option, format_options, preset_option, registry)
 from rtecl.errors import InputError, RteclError
+from rtecl.cli_common import accel_name, build_image, check_cache_dir, load_rays
 from rtecl.outputs import check_output, check_output_folder, write_output, write_text
 
 #: More campaign workers than this per core only slow each other down.
 MAX_JOBS_PER_CORE = 4
-
-
-def _params(bins, leaf_size, vertex_layout="copies", extra=None, split=None):
-    from rtecl.accel.params import BuildParams
-
-    kw = {**(extra or {}), "vertex_layout": vertex_layout}
-    if split is not None:
-        kw["split"] = split
-    if bins is not None:
-        kw["bins"] = bins
-    if leaf_size is not None:
-        kw["max_leaf_size"] = leaf_size
-    return BuildParams(**kw)
-
-
-def _accel_name(accel, two_level):
-    """``accel``, or with ``two_level`` its two-level variant."""
-    from rtecl.accel import STRUCTURES, two_level_name
-
-    if two_level and accel not in STRUCTURES:
-        raise InputError(f"--two-level: {accel!r} is two-level already (with --two-level give one of "
-                         f"{', '.join(STRUCTURES)})")
-    return two_level_name(accel) if two_level else accel
-
-
-def _build(scene, accel, bins, leaf_size, cache_dir, progress=True, two_level=False, vertex_layout="copies",
-           extra=None, split=None):
-    from rtecl.accel import build
-
-    return build(scene, _accel_name(accel, two_level), _params(bins, leaf_size, vertex_layout, extra, split),
-                 cache_dir=cache_dir, progress=progress)
 
 
 @click.group()
@@ -123,7 +92,7 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, split,
 
     if json_path:
         check_output(json_path, "--json")
-    _check_cache_dir(cache_dir)
+    check_cache_dir(cache_dir)
     rt = runtime(device)
     charge = EngineConfig().treelet_charge if treelet_charge is None else treelet_charge
     treelet_kb = treelet_kb or EngineConfig().treelet_bytes // 1024
@@ -141,10 +110,10 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, split,
     if "all" in accels:
         names = [*STRUCTURES, *(map(two_level_name, STRUCTURES) if shared_meshes(sc) else ())]
     else:
-        names = [_accel_name(a, two_level) for a in accels]
+        names = [accel_name(a, two_level) for a in accels]
     click.echo(f"{'accel':6} {'nodes':>10} {'leaves':>10} {'depth':>6} {'MiB':>8} {'SAH':>9} {'build s':>8}  fits {rt.label}")
     for a in names:
-        img = _build(sc, a, bins, leaf_size, cache_dir, vertex_layout=vertex_layout, split=split)
+        img = build_image(sc, a, bins, leaf_size, cache_dir, vertex_layout=vertex_layout, split=split)
         s = img.stats
         fits = img.nbytes <= rt.device.max_mem_alloc_size
         report["accels"][a] = {**s.as_dict(), "params": img.params, "fits_device": fits}
@@ -163,48 +132,6 @@ def scene_info(name, accels, json_path, treelet_kb, treelet_charge, bins, split,
                            f"max {tl['bytes_max']})")
     if json_path:
         write_text(json_path, "--json", json.dumps(report, indent=2))
-
-
-def _check_cache_dir(cache_dir):
-    """The build cache's folder must be writable before a build is spent on it."""
-    from rtecl.accel.cache import cache_folder
-
-    check_output_folder(cache_folder(cache_dir), "--cache-dir" if cache_dir else "the build cache (RTECL_CACHE)")
-
-
-#: What a ray stream has no use for: the AO frame's and the shader's parameters.
-_NOT_WITH_RAYS = ("shader", "in_flight", "spp", "width", "height", "seed", "ao_length", "ao_pattern", "ao_packets")
-
-
-def _stream_rays(path, image_path):
-    """``rtecl simulate --rays``: the stream's rays, checked as ``rtecl trace`` checks them; the
-    AO frame's options and ``--image`` are refused beside it."""
-    from rtecl.config_options import given_on_command_line
-
-    for name in _NOT_WITH_RAYS:
-        if given_on_command_line(name):
-            raise InputError(f"--{name.replace('_', '-')}: a ray stream is submitted as it is, with no camera, AO or "
-                             "shading (expected no such option with --rays)")
-    if image_path:
-        raise InputError("--image: a ray stream makes no image (expected no --image with --rays)")
-    rays = _load_rays(path)
-    if not len(rays):
-        raise InputError(f"--rays {path}: holds no rays (expected at least one)")
-    return rays
-
-
-def _load_rays(path):
-    import numpy as np
-
-    try:
-        rays = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:  # EOFError: an empty file (click would abort on it)
-        raise InputError(f"--rays {path}: cannot read rays as a .npy array: {str(e) or type(e).__name__}") from None
-    if not isinstance(rays, np.ndarray):
-        raise InputError(f"{path}: expected a single .npy array, got an archive")
-    from rtecl.trace import validate_rays
-
-    return validate_rays(rays, source=str(path))
 
 
 @cli.command()
@@ -232,20 +159,20 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, spli
     check_output(out_path, "--out", suffix=".npz")  # np.savez would silently add .npz
     if json_path:
         check_output(json_path, "--json")
-    _check_cache_dir(cache_dir)
+    check_cache_dir(cache_dir)
     rt = runtime(device)
-    rays = _load_rays(rays_path)
+    rays = load_rays(rays_path)
     if len(rays) == 0:
         raise InputError(f"--rays {rays_path}: no rays (expected shape (N, 8) with N at least 1)")
     sc = load_scene(scene_name)
-    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout, split=split)
+    img = build_image(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout, split=split)
     tracer = Tracer(img, rt)
     tracer.trace(rays[: min(len(rays), 4096)], any_hit=any_hit)  # warm-up: compile, first touch
     res = tracer.trace(rays, any_hit=any_hit)
     write_output(out_path, "--out", lambda p: np.savez(p, t=res.t, prim=res.prim, u=res.u, v=res.v,
                                                        nodes=res.nodes, tris=res.tris))
     report = {
-        "scene": sc.name, "accel": _accel_name(accel, two_level), "vertex_layout": vertex_layout,
+        "scene": sc.name, "accel": accel_name(accel, two_level), "vertex_layout": vertex_layout,
         "any_hit": any_hit, "rays": int(len(rays)),
         "hits": int(res.hit.sum()), "build_s": img.stats.build_s, "trace_s": res.kernel_s,
         "mrays_per_s": len(rays) / res.kernel_s / 1e6 if res.kernel_s > 0 else None,
@@ -261,171 +188,65 @@ def trace(scene_name, accel, rays_path, out_path, any_hit, json_path, bins, spli
 @ao_frame_options
 @click.option("--out", "out_path", default="ao.png", show_default=True, type=click.Path(dir_okay=False),
               help="Image file: .png (8-bit sRGB) or .exr (float).")
+@click.option("--heatmap", "heatmap_path", type=click.Path(dir_okay=False), default=None, metavar="F.png",
+              help="Also write a heat map of --heatmap-of: .png (false colour with a colour bar) or .exr (raw "
+                   "values), its scale in the file's metadata.")
+@click.option("--heatmap-of", type=registry("rtecl.render", "WORK_COUNTS"), default="nodes", show_default=True,
+              help="What --heatmap shows: node visits or triangle tests per pixel, summed over the pixel's primary "
+                   "and AO rays, from the functional kernels.")
 @build_options
 @format_options
 @device_option
-def render(scene_name, accel, spp, width, height, seed, ao_length, ao_pattern, ao_packets, out_path, bins, split, leaf_size, cache_dir,
-           two_level, vertex_layout, device):
-    """Render an ambient-occlusion image (1 primary ray + SPP AO rays per pixel)."""
+def render(scene_name, accel, spp, width, height, seed, ao_length, ao_pattern, ao_packets, workload, depth, albedo,
+           out_path, heatmap_path, heatmap_of, bins, split, leaf_size, cache_dir, two_level, vertex_layout, device):
+    """Render an ambient-occlusion image (1 primary ray + SPP AO rays per pixel), or with
+    --workload diffuse SPP paths of --depth diffuse bounces per pixel."""
     import dataclasses
 
     from rtecl.camera import camera_for
     from rtecl.catalog import load_scene
+    from rtecl.config_options import given_on_command_line
     from rtecl.device import runtime
-    from rtecl.host.ao import AOParams
+    from rtecl.heatmap import check_heatmap_path, read_heatmap_scale, write_heatmap
+    from rtecl.config_options import frame_params
     from rtecl.imagefile import check_image_path, write_image
-    from rtecl.render import check_render, render_ao
+    from rtecl.host.diffuse import DiffuseParams
+    from rtecl.render import check_render, render_ao, render_diffuse
     from rtecl.trace import Tracer
 
     check_image_path(out_path, "--out")
     check_output(out_path, "--out")
-    _check_cache_dir(cache_dir)
-    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern, packets=ao_packets)
+    if heatmap_path is None and given_on_command_line("heatmap_of"):
+        raise InputError(f"--heatmap-of {heatmap_of}: expected --heatmap F.png beside it (the file the heat map "
+                         "goes to)")
+    if heatmap_path is not None:
+        check_heatmap_path(heatmap_path, "--heatmap")
+        if Path(heatmap_path).resolve() == Path(out_path).resolve():
+            raise InputError(f"--heatmap {heatmap_path}: the same file as --out (expected another file)")
+    check_cache_dir(cache_dir)
+    ao = frame_params(spp, seed, ao_length, ao_pattern, ao_packets, workload, depth, albedo)
     rt = runtime(device)
     sc = load_scene(scene_name)
     cam = camera_for(sc)
     cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
     check_render(cam.width, cam.height, spp)
-    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout, split=split)
-    res = render_ao(sc, Tracer(img, rt), cam, ao, progress=True)
+    img = build_image(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout, split=split)
+    diffuse = isinstance(ao, DiffuseParams)
+    res = (render_diffuse if diffuse else render_ao)(sc, Tracer(img, rt), cam, ao, progress=True)
     write_output(out_path, "--out", lambda p: write_image(p, res.image))
     rays = res.primary_rays + res.ao_rays
     click.echo(f"{out_path}: {cam.width}x{cam.height}, {sc.name} ({sc.triangle_count:,} triangles, "
-               f"{_accel_name(accel, two_level)}, {vertex_layout} vertices), "
+               f"{accel_name(accel, two_level)}, {vertex_layout} vertices), "
                f"{rays:,} rays in {res.trace_s:.2f} s kernel / {res.wall_s:.2f} s wall "
                f"({rays / max(res.trace_s, 1e-9) / 1e6:.2f} Mrays/s) on {rt.label}")
-
-
-@cli.command()
-@ao_frame_options
-@click.option("--shader", type=registry("rtecl.host.shaders", "SHADERS"), default="tail", show_default=True,
-              help="Shader model: tail recursion or continuations (SPEC §4).")
-@click.option("--in-flight", type=click.IntRange(1), default=1, show_default=True,
-              help="Continuations: AO rays a pixel has in flight at once.")
-@click.option("--batch", type=click.IntRange(1), default=None,
-              help="Pixels per batch (bounds memory; default: the whole frame).")
-@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
-              help="TOML file of engine parameters (rtecl.engine.config.EngineConfig fields).")
-@preset_option
-@engine_options
-@click.option("--shading", type=registry("rtecl.engine.host_shading", "SHADING"), default="ahead", show_default=True,
-              help="The shader makes its rays ahead from the functional primary hits where it can, "
-                   "or as each result comes back (the same figures; ahead the engine does not stop "
-                   "for the host).")
-@click.option("--parts", type=click.IntRange(1), default=1, show_default=True,
-              help="APPROXIMATE for more than 1: cut the frame into this many bands of pixels, each "
-                   "simulated by an engine of its own, as many at once as the host has cores, and "
-                   "merge their figures as if one engine had run them one after another from cold "
-                   "caches (rtecl.engine.bands; the image and the rays stay exact). 1 is the exact model.")
-@click.option("--model", type=registry("rtecl.engine.simulation", "MODELS"), default="opencl", show_default=True,
-              help="opencl: the cycle-level OpenCL engine; reference: the plain Python reference model "
-                   "that checks it counter for counter (rtecl.refmodel; no device; frames of up to "
-                   "12,000 rays, about a minute).")
-@click.option("--rays", "rays_path", type=click.Path(dir_okay=False), default=None,
-              help="Simulate this ray stream instead of an AO frame: a .npy of float32 (N, 8) rays in "
-                   "rtecl trace's format, submitted in file order (--batch: rays per batch), with no "
-                   "shading; the figures are any frame's.")
-@click.option("--any-hit", is_flag=True, help="With --rays: occlusion rays (any hit within [tmin, tmax]).")
-@click.option("--energy-preset", "energy_presets", multiple=True, type=registry("rtecl.engine.energy", "PRESETS"),
-              help="Report the frame's energy under this preset of rtecl.engine.energy (repeatable; "
-                   "default: every preset).")
-@click.option("--energy", "energy_path", type=click.Path(dir_okay=False), default=None,
-              help="TOML file of energy parameters (rtecl.engine.energy.EnergyConfig fields, pJ; a "
-                   "'preset' key names the preset they override), reported beside the presets.")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
-              help="Write the record (figures, raw counters, config) as JSON.")
-@click.option("--image", "image_path", type=click.Path(dir_okay=False), default=None,
-              help="Write the AO image (.png or .exr).")
-@click.option("--stats", "stats_path", type=click.Path(dir_okay=False), default=None,
-              help="Write every raw counter as text, one a line: name, value, unit, description.")
-@build_options
-@format_options
-@device_option
-def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_length, ao_pattern, ao_packets, batch, config_path,
-             preset, shading, parts, model, rays_path, any_hit, energy_presets, energy_path, json_path, image_path,
-             stats_path, bins, split, leaf_size, cache_dir, two_level, vertex_layout, device, **engine):
-    """Simulate the ray traversal engine cycle by cycle on an AO frame and report SPEC §5's figures."""
-    import dataclasses
-
-    from rtecl.camera import camera_for
-    from rtecl.catalog import load_scene
-    from rtecl.device import runtime
-    from rtecl.engine import EngineConfig, simulate as run
-    from rtecl.engine.limits import check_frame
-    from rtecl.engine.report import format_column
-    from rtecl.host.ao import AOParams
-    from rtecl.imagefile import check_image_path, write_image
-
-    for path, option in ((json_path, "--json"), (image_path, "--image"), (stats_path, "--stats")):
-        if path:
-            check_output(path, option)
-    if image_path:
-        check_image_path(image_path, "--image")
-    _check_cache_dir(cache_dir)
-    stream = _stream_rays(rays_path, image_path) if rays_path else None
-    if any_hit and stream is None:
-        raise InputError("--any-hit: only a ray stream's rays are flagged (expected it with --rays)")
-    from rtecl.engine import energy
-
-    custom = energy.load(energy_path) if energy_path else None
-    chosen = preset_inputs(preset, accel=accel, ao_length=ao_length, ao_pattern=ao_pattern, ao_packets=ao_packets,
-                           bins=bins, vertex_layout=vertex_layout)
-    accel, ao_length, ao_pattern, ao_packets, vertex_layout = (
-        chosen[k] for k in ("accel", "ao_length", "ao_pattern", "ao_packets", "vertex_layout"))
-    fields = dict(chosen["engine"])
-    if config_path:
-        fields.update(EngineConfig.toml_fields(config_path))
-    cfg = EngineConfig.from_fields(fields, config_path).replace(**config_overrides(engine))
-    rt = runtime(device) if model == "opencl" else None
-    sc = load_scene(scene_name)
-    cam = camera_for(sc)
-    cam = dataclasses.replace(cam, width=width or cam.width, height=height or cam.height)
-    if shader == "continuation" and in_flight > spp:
-        raise InputError(f"--in-flight {in_flight}: expected at most --spp ({spp}), the AO rays a pixel has")
-    if stream is None:
-        check_frame(cam.width, cam.height, spp, batch, parts)
-    if model == "reference":  # before the build: what it cannot run is refused at once
-        from rtecl.engine.limits import check_reference_frame, check_reference_rays
-
-        if stream is None:
-            check_reference_frame(cam.width, cam.height, spp)
-        else:
-            check_reference_rays(len(stream))
-    img = _build(sc, accel, bins, leaf_size, cache_dir, two_level=two_level, vertex_layout=vertex_layout,
-                 extra=chosen["build"], split=split)
-    ao = AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern, packets=ao_packets)
-    result = run(sc, img, rt, cam, ao, cfg, shader=shader, in_flight=in_flight, batch=batch, progress=True,
-                 shading=shading, parts=parts, model=model, rays=stream, any_hit=any_hit)
-    rec = result.record
-    frame = (f"{cam.width}x{cam.height}x{spp}, {shader}" if stream is None else
-             f"the {len(stream):,} {'occlusion ' if any_hit else ''}rays of {rays_path}, unshaded")
-    if stream is not None:
-        rec["stream_path"] = str(rays_path)
-    click.echo(f"{sc.name} ({sc.triangle_count:,} triangles), {_accel_name(accel, two_level)}, "
-               f"{vertex_layout} vertices, L2 {'on' if cfg.l2 else 'off'}, "
-               f"treelets {'on' if cfg.treelets else 'off'}, {cfg.units} unit{'s' if cfg.units > 1 else ''}, "
-               f"{frame} on {rt.label if rt else 'the reference model'}"
-               + (f", preset {preset}" if preset else ""))
-    rec["preset"] = preset
-    if rec["approximate"]:
-        click.echo(f"APPROXIMATE: {parts} bands simulated apart and merged (--parts; the image and the rays "
-                   f"are exact, the other figures not: see README)")
-    click.echo(format_column(rec))
-    if energy_presets:
-        rec["energy"] = {n: rec["energy"][n] for n in dict.fromkeys(energy_presets)}
-    if custom is not None:
-        name = Path(energy_path).stem
-        rec["energy"][name] = energy.record_energy(rec, custom)
-        rec["energy_config"] = {name: dataclasses.asdict(custom)}
-    click.echo(energy.format_energy(rec["energy"]))
-    if json_path:
-        write_text(json_path, "--json", json.dumps(rec, indent=2))
-    if image_path:
-        write_output(image_path, "--image", lambda p: write_image(p, result.image))
-    if stats_path:
-        from rtecl.engine.counters import dump
-
-        write_text(stats_path, "--stats", dump(rec["counters"]) + "\n")
+    if heatmap_path is not None:
+        values, unit = res.work_counts(heatmap_of)
+        rays_of = f"{spp} paths of {ao.depth} bounces" if diffuse else f"{spp} AO rays"
+        title = f"{sc.name}, {accel_name(accel, two_level)}: {heatmap_of}, 1 primary + {rays_of} a pixel"
+        write_output(heatmap_path, "--heatmap", lambda p: write_heatmap(p, values, heatmap_of, unit, title=title))
+        scale = read_heatmap_scale(heatmap_path)  # as the file holds it
+        click.echo(f"{heatmap_path}: heat map of {heatmap_of} ({unit} per pixel), scale {scale['scale_min']:g} to "
+                   f"{scale['scale_max']:g}; {int(values.sum()):,} in all, {values.mean():.1f} a pixel")
 
 
 @cli.command()
@@ -458,7 +279,10 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
                    "queue_capacity).")
 @preset_option
 @device_option
-def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, sweep_path, preset, device):
+@click.option("--seeds", type=click.IntRange(1), default=1, show_default=True,
+              help="Run every configuration with this many seeds and report, for each comparison a study "
+                   "draws, whether it exceeds the seed-to-seed spread.")
+def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, sweep_path, preset, device, seeds):
     """Run a whole study (resumable): results.jsonl, tables.md, plots."""
     from rtecl.study.campaign import reproduce as run_campaign
     from rtecl.study.runs import DEFAULT_SCENES, OPTIONAL_SCENES
@@ -477,7 +301,13 @@ def reproduce(study, scenes, out_dir, jobs, cluster, reuse_stale, quick, spp, sw
     if cluster is not None and cluster != "local" and not re.fullmatch(r"(tcp|tls|ucx|inproc)://\S+|[\w.-]+:\d+", cluster):
         raise InputError(f"--cluster {cluster!r}: expected local or a Dask scheduler address such as tcp://host:8786")
     run_campaign(names, Path(out_dir), jobs=jobs, quick=quick, spp=spp, device=device, echo=click.echo,
-                 study=study, cluster=cluster, reuse_stale=reuse_stale, preset=preset, sweep=sweep_path)
+                 study=study, cluster=cluster, reuse_stale=reuse_stale, preset=preset, sweep=sweep_path, seeds=seeds)
+
+
+# ``rtecl simulate`` lives in a module of its own (it has most options); it joins the group here.
+from rtecl.cli_simulate import simulate  # noqa: E402
+
+cli.add_command(simulate)
 
 
 def _opencl_step(tb) -> str:

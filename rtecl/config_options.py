@@ -17,6 +17,7 @@ from typing import Callable, Sequence
 
 import click
 
+from rtecl.errors import InputError
 from rtecl.engine.config import POWER_OF_TWO, UNLIMITED, EngineConfig, minimum, positive
 
 #: Flags that set several fields at once: flag -> (fields, type, help).
@@ -296,6 +297,32 @@ def ao_frame_options(f):
                      help="Tail shaders: which rays go side by side into the queue, so that a thread takes them "
                           "together: pixel (4 samples of one pixel) or interleaved (sample k of 4 neighbouring "
                           "pixels, stored when the last of their primary results comes back)."),
+        click.option("--workload", type=registry("rtecl.host.diffuse", "WORKLOADS"), default="ao", show_default=True,
+                     help="ao: SPP ambient-occlusion rays per primary hit; diffuse: SPP paths of --depth diffuse "
+                          "bounces under a uniform sky (closest-hit rays, unbounded unless --ao-length is given; "
+                          "rtecl.host.diffuse)."),
+        click.option("--depth", type=int, default=None,
+                     help="--workload diffuse: diffuse bounces per path (default 2)."),
+        click.option("--albedo", type=FiniteFloat(min=0, max=1), default=None,
+                     help="--workload diffuse: every surface's diffuse reflectance (default 0.7)."),
     ]):
         f = opt(f)
     return f
+
+
+def frame_params(spp, seed, ao_length, ao_pattern, ao_packets, workload, depth, albedo):
+    """The frame's workload parameters from the options ``ao_frame_options`` declares: AOParams,
+    or DiffuseParams for ``--workload diffuse`` (its rays unbounded unless ``--ao-length`` is
+    given); ``--depth`` and ``--albedo`` are refused beside AO."""
+    from rtecl.host.ao import AOParams
+    from rtecl.host.diffuse import DiffuseParams
+
+    if workload == "ao":
+        for name, value in (("depth", depth), ("albedo", albedo)):
+            if value is not None:
+                raise InputError(f"--{name} {value}: a diffuse path's setting (expected it with --workload diffuse)")
+        return AOParams(spp=spp, length=ao_length, seed=seed, pattern=ao_pattern, packets=ao_packets)
+    given = {k: v for k, v in (("depth", depth), ("albedo", albedo)) if v is not None}
+    if given_on_command_line("ao_length"):
+        given["length"] = ao_length
+    return DiffuseParams(spp=spp, seed=seed, pattern=ao_pattern, packets=ao_packets, **given)

@@ -22,7 +22,8 @@ import rtecl
 #: Modules (relative to the package's folders) that format, plot or orchestrate results without
 #: changing a simulated figure; a name ending in / stands for every module below it.
 PRESENTATION = frozenset({
-    "rtecl/cli.py", "rtecl/config_options.py", "rtecl/study/", "rtecl/versioning.py", "rtecl/errors.py",
+    "rtecl/cli.py", "rtecl/cli_simulate.py", "rtecl/cli_common.py", "rtecl/config_options.py", "rtecl/study/",
+    "rtecl/versioning.py", "rtecl/errors.py", "rtecl/heatmap.py",
     # Which runtime runs the kernels and what a record says of it (the build options, which do
     # change figures, live in rtecl/opencl/probe.py, part of the model).
     "rtecl/provenance.py", "rtecl/opencl/__init__.py", "rtecl/opencl/icd.py", "rtecl/opencl/cpu.py",
@@ -67,6 +68,12 @@ EQUIVALENT = {
         "issues 10/16 (device choice, provenance, errors) and 11/16 (the house: modules moved and "
         "split, kernels reorganized): every counter, cycle, channel's bytes, latency histogram and "
         "pixel of the 72-run dump identical"),
+    "0.1.0+89542c6c4856": (
+        "0.1.0+eb4d24266476", "d10c372",
+        "issue 15/16 items 2-6: the diffuse workload, sampled frames and seeds (new options, off by "
+        "default), the per-ray costs of heat maps (kernels/engine_costs.h, compiled out unless asked) and "
+        "the simulate command moved into rtecl.cli_simulate: every counter, cycle, channel's bytes, "
+        "latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+c8d0f64b6e4f": (
         "0.1.0+eb4d24266476", "d10c372",
         "the reference model's geometry unit moved into rtecl.refmodel.geometry (under 600 lines a module), "

@@ -332,7 +332,8 @@ def test_simulate_parts_is_marked_approximate(capsys, tmp_path):
     assert code == 0, err
     assert "APPROXIMATE: 2 bands" in out
     rec = json.loads(js.read_text())
-    assert rec["approximate"] is True and rec["parts"] == 2 and len(rec["parts_detail"]) == 2
+    approx = rec["approximate"]
+    assert approx["method"] == "bands" and approx["parts"] == 2 and len(approx["bands"]) == 2
     code, _, err = run(capsys, "simulate", "--scene", "tiny", "--spp", "1", "--width", "4", "--height", "4",
                        "--parts", "5")
     assert "--parts 5: expected 1 to 4" in one_line_error(code, err)

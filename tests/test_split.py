@@ -42,13 +42,13 @@ def test_bands_keep_the_image_and_the_rays_exact(rt, room, shader, cfg):
     config, ao = EngineConfig(**cfg), AOParams(spp=4)
     exact = simulate(sc, img, rt, cam, ao, config, shader=shader)
     split = simulate(sc, img, rt, cam, ao, config, shader=shader, parts=3)
-    assert not exact.record["approximate"] and exact.record["parts"] == 1 and "parts_detail" not in exact.record
-    assert split.record["approximate"] and split.record["parts"] == 3
+    assert exact.record["approximate"] is None
+    assert split.record["approximate"]["method"] == "bands" and split.record["approximate"]["parts"] == 3
     assert np.array_equal(split.image, exact.image)
     same = ("rays_finished", "rays_submitted") if config.treelets else RAY_COUNTS
     assert {k: split.frame.counters[k] for k in same} == {k: exact.frame.counters[k] for k in same}
     # The bands are the frame, in order, each at a packet boundary; their cycles and rays add up.
-    detail = split.record["parts_detail"]
+    detail = split.record["approximate"]["bands"]
     assert [p["first_pixel"] for p in detail] == [0] + list(np.cumsum([p["pixels"] for p in detail[:-1]]))
     assert sum(p["pixels"] for p in detail) == cam.width * cam.height
     assert all(p["first_pixel"] % EngineConfig.PACKET == 0 for p in detail)

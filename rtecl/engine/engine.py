@@ -25,6 +25,7 @@ from rtecl.engine import records as R
 from rtecl.engine.config import PREFETCH_TARGETS, EngineConfig
 from rtecl.engine.launches import Launches
 from rtecl.engine.limits import check_units_fit
+from rtecl.errors import InternalError
 from rtecl.engine.memory import (LATENCY_BINS, LATENCY_LINEAR_SHIFT, LATENCY_OCTAVE_SHIFT, MEM_INTERLEAVE,
                                  POOL_START, MemoryMap, TreeletPool, leaf_record_bytes)
 from rtecl.host.scheduler import SCHEDULERS
@@ -61,14 +62,16 @@ class Engine(Launches):
     ``treelets`` gives the partition it already has. ``pool_capacity``: the treelet pool's first
     size (it grows on demand). ``shade_eagerly`` (a test of exactness) stops for shading at
     every load while the shader has rays to store that the engine has not seen: it must change
-    no counter.
+    no counter. ``costs`` > 0 keeps each of that many ray ids' costs (``ray_costs``,
+    kernels/engine_costs.h), which changes no counter either.
     """
 
     def __init__(self, image: AccelImage, rt: Runtime, config: EngineConfig | None = None,
                  event_capacity: int = 0, treelets: Treelets | None = None, pool_capacity: int = 0,
-                 shade_eagerly: bool = False):
+                 shade_eagerly: bool = False, costs: int = 0):
         keep_host_memory()
         self.rt = rt
+        self.cost_ids = costs
         self.config = cfg = config or EngineConfig()
         if cfg.treelets and treelets is None:
             image, treelets = partition(image, cfg.treelet_bytes, cfg.treelet_partition, cfg.treelet_charge)
@@ -143,6 +146,9 @@ class Engine(Launches):
         self.spawn_first = np.zeros(0, np.uint32)
         self.d_spawn_first = cl.Buffer(ctx, mf.READ_ONLY, 4)
         self.d_prepared = cl.Buffer(ctx, mf.READ_ONLY, Q.QUEUE_RAY.itemsize)
+        cost_words = max(costs, 1) * len(R.RayCost)
+        rt.check_fits(cost_words * 4, f"the per-ray costs of {costs:,} rays (--heatmap)")
+        self.d_costs = rt.to_device(np.zeros(cost_words if costs else 1, np.uint32), "per-ray costs", True)
         self._prepared_cap = 1
         self._set_buffers()
         self.pending: collections.deque[np.ndarray] = collections.deque()
@@ -160,7 +166,7 @@ class Engine(Launches):
                 self.d_events, self.d_event_count, np.uint32(self.event_capacity),
                 self.d_starts, self.d_queues, self.d_tournament, self.pool.d_records,
                 self.pool.d_stacks, self.pool.d_chunks, self.d_lane_stacks, self.d_thread_trees,
-                self.d_spawn_first, self.d_prepared, np.uint64(0))
+                self.d_spawn_first, self.d_prepared, self.d_costs, np.uint64(0))
         self.kernel.set_args(*args)
         self._end_arg = len(args) - 1
 
@@ -222,7 +228,8 @@ class Engine(Launches):
             "MEM_ROW_HIT": cfg.mem_row_hit, "MEM_ROW_MISS": cfg.mem_row_miss,
             "CALENDAR_SLOTS": R.CALENDAR_SLOTS, "L1_PORTS": cfg.l1_ports or 0,
             "L2_BANKS": cfg.l2_banks, "L2_PORTS": (cfg.l2_ports or 0) if cfg.l2 else 0,
-            "MAX_LEAF_TRIANGLES": MAX_LEAF_SIZE,
+            "MAX_LEAF_TRIANGLES": MAX_LEAF_SIZE, "ATTRIBUTE": int(self.cost_ids > 0),
+            "RAY_COSTS": len(R.RayCost), "COST_SHARE": R.COST_SHARE,
             "RESULT_SLOTS": self.res_cap, **self.memory_map.defines(),
             **{f"{k.upper()}_BYTES": v for k, v in self.counted_sizes().items()
                if k != "queue_pointer"}, "POINTER_BYTES": self.counted_sizes()["queue_pointer"],
@@ -301,6 +308,16 @@ class Engine(Launches):
         if not self.defer:
             return 0
         return self.config.threads * R.PACKET * self.record_stack * self.counted_sizes()["treelet_entry"]
+
+    def ray_costs(self) -> np.ndarray:
+        """Each ray's costs (``costs`` ray ids were asked for): uint32 (ids, ``RayCost``), shared
+        costs in 1/``COST_SHARE`` units, latency in cycles modulo 2^32."""
+        if not self.cost_ids:
+            raise InternalError("ray_costs: the engine was made without costs=")
+        out = np.empty((self.cost_ids, len(R.RayCost)), np.uint32)
+        cl.enqueue_copy(self.rt.queue, out, self.d_costs)
+        self.rt.queue.finish()
+        return out
 
     def counter_rows(self) -> np.ndarray:
         """Raw counters, (units + 1, counters): the shared row, then one per unit; the idle

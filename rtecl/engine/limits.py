@@ -95,9 +95,11 @@ def check_reference_rays(rays: int) -> None:
                          "it runs in about a minute")
 
 
-def check_reference_frame(width: int, height: int, spp: int) -> None:
-    """Refuse a frame the reference model cannot run in about a minute, saying how large it may be."""
-    rays = width * height * (1 + spp)
+def check_reference_frame(width: int, height: int, spp: int, share: float = 1.0) -> None:
+    """Refuse a frame the reference model cannot run in about a minute, saying how large it may
+    be; ``share``: the frames it runs, as a multiple of the whole one (a sampled frame's
+    fraction times its replicates)."""
+    rays = int(width * height * (1 + spp) * share)
     if rays > REFERENCE_RAYS_PER_MINUTE:
         side = int((REFERENCE_RAYS_PER_MINUTE / (1 + spp)) ** 0.5)
         raise InputError(f"--model reference: --width {width} --height {height} --spp {spp} is {rays:,} rays, more "

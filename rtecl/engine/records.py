@@ -184,8 +184,31 @@ class EventKind(enum.IntEnum):
 
 
 #: Enumerations the kernel receives as macros PREFIX_NAME.
+class RayCost(enum.IntEnum):
+    """What the engine attributes to each ray when asked (``COST_*``; ``Engine(costs=...)``, the
+    heat maps of ``rtecl simulate --heatmap``): a thread's shared costs (a node fetch, a geometry
+    pass's vertex rows, the line requests and misses they make) split equally over its rays
+    whose interval is open (those it tests; all its rays if none is), kept in twelfths so that a
+    share of 1 to 4 rays is whole; a ray's own triangle tests (in twelfths too) and its latency
+    (cycles, from its store into the input queue to its result, modulo 2^32)."""
+
+    NODE_BYTES = 0  #: bytes of nodes (and fetched leaf records) from the L1 node cache
+    VERTEX_BYTES = 1  #: bytes of vertex rows (index records, instance matrix rows) from the L1 vertex cache
+    L1_REQUESTS = 2  #: L1 line requests (node and vertex)
+    L1_NODE_MISSES = 3  #: L1 node cache requests that missed (a fill each; merged ones not)
+    L1_VERTEX_MISSES = 4  #: L1 vertex cache requests that missed
+    L2_MISSES = 5  #: L2 accesses that missed (a fill from main memory each)
+    NODE_FETCHES = 6  #: node fetches (each a node test of the whole thread)
+    TRIANGLE_TESTS = 7  #: the ray's triangle tests
+    LATENCY = 8  #: cycles from the ray's store to its result
+
+
+#: The unit shared costs are kept in (``RayCost``): twelfths, whole for shares of 1 to 4 rays.
+COST_SHARE = 12
+
+
 ENUMS = {"ENGINE_STOP": EngineStop, "SHADE": ShadeCause, "THREAD": ThreadState, "LANE": LaneState,
-         "EVENT": EventKind}
+         "EVENT": EventKind, "COST": RayCost}
 
 #: Fields of each record that only the simulator needs (not counted as memory traffic).
 SIMULATOR_FIELDS = {

@@ -292,11 +292,21 @@ def per_ray(rec: dict, what: str) -> float | None:
 
 
 def format_column(rec: dict) -> str:
-    """The figures as a two-column text table (``-`` where a figure does not apply)."""
+    """The figures as a two-column text table (``-`` where a figure does not apply); where the
+    record is the mean of several frames (rtecl.engine.replicates), each with its interval's
+    half-width and the frames' standard deviation."""
     lines = []
+    spread = (rec.get("approximate") or {}).get("figures") or (rec.get("seeds") or {}).get("figures") or {}
     for key in COLUMN:
         v, f = rec.get(key), FIGURES[key]
-        lines.append(f"{f.heading():30} {'-' if v is None else f.fmt.format(v)}")
+        # A count averaged over frames is shown whole.
+        fmt = "{:,.0f}" if f.fmt == "{:,}" and isinstance(v, float) or spread.get(key) and f.fmt == "{:,}" else f.fmt
+        text = '-' if v is None else fmt.format(v)
+        s = spread.get(key)
+        if v is not None and s and s["interval"] is not None and s["sd"]:
+            half = (s["interval"][1] - s["interval"][0]) / 2
+            text += f" ± {fmt.format(half)} (sd {fmt.format(s['sd'])})"
+        lines.append(f"{f.heading():30} {text}")
     for unit in ("trav", "geom"):
         idle = rec.get(f"{unit}_idle") or {}
         if idle:

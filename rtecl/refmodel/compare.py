@@ -33,6 +33,13 @@ class Case:
     ao_length: float = 0.1
     ao_pattern: str = "hashed"
     ao_packets: str = "pixel"
+    #: A sampled frame (rtecl.engine.tiles): the fraction of its tiles, its replicates, its queue.
+    sample_tiles: float = 1.0
+    replicates: int = 2
+    sample_queue: str = "full"
+    #: The workload: AO, or diffuse paths of ``depth`` bounces (rtecl.host.diffuse).
+    workload: str = "ao"
+    depth: int = 2
 
     def config(self) -> EngineConfig:
         return EngineConfig(**self.engine)
@@ -151,6 +158,18 @@ MATRIX = [
          engine={"treelets": True, "leaf_fetch": True, "stack_spill": True, "stack_entries": 3}),
     Case("treelets-two-level-bvh4-defer-bandwidth", accel="bvh42", scene="foliage", size=10,
          engine={"treelets": True, "treelet_crossing": "defer", "mem_gbs": 10.0, "units": 2}),
+    # Issue 15/16: sampled frames (each replicate compared), the queue scaled with the sample.
+    Case("sampled-tiles", size=24, sample_tiles=0.25),
+    Case("sampled-tiles-scaled-queue-continuation-treelets", shader="continuation", size=24, sample_tiles=0.5,
+         sample_queue="scaled", engine={"treelets": True, "queue_capacity": 64, "l2": True}),
+    # Issue 15/16: the diffuse workload under both shader models.
+    Case("diffuse", workload="diffuse", spp=2, size=10),
+    Case("diffuse-continuation-depth-3", workload="diffuse", shader="continuation", depth=3, spp=2, size=10,
+         engine={"l2": True}),
+    Case("diffuse-continuation-in-flight-2-treelets-bandwidth", workload="diffuse", shader="continuation",
+         in_flight=2, spp=3, size=8, engine={"treelets": True, "mem_gbs": 10.0}),
+    Case("diffuse-sampled-tail-treelets", workload="diffuse", spp=2, size=20, sample_tiles=0.5,
+         engine={"treelets": True, "queue_capacity": 48}),
 ]
 
 #: Some of the matrix, chosen so that every mechanism runs once: what the suite checks.
@@ -158,7 +177,7 @@ SUITE = ["bvh4-indexed", "two-level-nbvh-indexed", "continuation-in-flight-2", "
          "units-4-l2", "l1-ports-2-bvh4", "l2-2-banks-2-ports-bandwidth", "spill-two-level",
          "queue-capacity-64-bandwidth", "leaves-of-8", "treelets-nbvh-merged-largest-defer-bandwidth",
          "treelets-continuation-runs-cut", "treelets-two-level-bkd", "treelets-leaf-fetch-defer-l2",
-         "prefetch-l1-l2-small-cache"]
+         "prefetch-l1-l2-small-cache", "sampled-tiles", "diffuse-continuation-in-flight-2-treelets-bandwidth"]
 
 CASES = {c.name: c for c in MATRIX}
 
@@ -169,12 +188,15 @@ def frame_inputs(case: Case, seed: int = 0):
     from rtecl.accel import BuildParams, build
     from rtecl.camera import camera_for
     from rtecl.host.ao import AOParams
+    from rtecl.host.diffuse import DiffuseParams
     from rtecl.procedural import BUILTIN_SCENES
 
     sc = BUILTIN_SCENES[case.scene](0.02)
     cam = dataclasses.replace(camera_for(sc), width=case.size, height=case.size)
     img = build(sc, case.accel, BuildParams(vertex_layout=case.vertex_layout, max_leaf_size=case.leaf_size,
                                             split=case.split))
+    if case.workload == "diffuse":
+        return sc, img, cam, DiffuseParams(spp=case.spp, seed=seed, depth=case.depth)
     return sc, img, cam, AOParams(spp=case.spp, seed=seed, length=case.ao_length, pattern=case.ao_pattern,
                                   packets=case.ao_packets)
 
@@ -195,16 +217,45 @@ class Comparison:
 
 def compare(case: Case, rt) -> Comparison:
     """Run ``case`` on the OpenCL engine (online shading) and the reference model."""
-    from rtecl.engine.frame import machine_counters
     from rtecl.engine.simulation import simulate
+
+    from rtecl.engine.tiles import SampleParams
 
     sc, img, cam, ao = frame_inputs(case)
     cfg = case.config()
+    sample = SampleParams(case.sample_tiles, case.replicates, case.sample_queue)
     t0 = time.perf_counter()
-    k = simulate(sc, img, rt, cam, ao, cfg, shader=case.shader, in_flight=case.in_flight, shading="online").frame
+    # An exact frame's per-ray costs (rule 54) are compared too.
+    costs = sample.exact
+    k = simulate(sc, img, rt, cam, ao, cfg, shader=case.shader, in_flight=case.in_flight, shading="online",
+                 sample=sample, costs=costs)
     t1 = time.perf_counter()
-    r = simulate(sc, img, None, cam, ao, cfg, shader=case.shader, in_flight=case.in_flight, model="reference").frame
+    r = simulate(sc, img, None, cam, ao, cfg, shader=case.shader, in_flight=case.in_flight, model="reference",
+                 sample=sample, costs=costs)
     t2 = time.perf_counter()
+    # A sampled frame's replicates are compared one by one.
+    diffs, compared = [], 0
+    for kf, rf in zip(k.replicates or [k.frame], r.replicates or [r.frame], strict=True):
+        d, n = _compare_frames(kf, rf)
+        diffs += d
+        compared += n
+    if costs:
+        from rtecl.engine.records import RayCost
+
+        compared += len(RayCost)
+        for kind in RayCost:
+            differ = np.flatnonzero(k.costs[:, kind] != r.costs[:, kind])
+            if len(differ):
+                i = int(differ[0])
+                diffs.append((f"ray_costs.{kind.name.lower()} (ray {i}, {len(differ)} rays differ)",
+                              int(k.costs[i, kind]), int(r.costs[i, kind])))
+    return Comparison(case, diffs, compared, k.frame, r.frame, t1 - t0, t2 - t1)
+
+
+def _compare_frames(k, r) -> tuple[list, int]:
+    """What differs between a kernel frame and a reference frame, and the figures compared."""
+    from rtecl.engine.frame import machine_counters
+
     diffs, compared = [], 0
     kc = machine_counters(k.counters)
     for name, value in kc.items():
@@ -228,7 +279,7 @@ def compare(case: Case, rt) -> Comparison:
     kb, rb = np.asarray(k.channel_bytes, np.int64), np.asarray(r.channel_bytes, np.int64)
     if not np.array_equal(kb, rb):
         diffs.append(("channel_bytes", kb.tolist(), rb.tolist()))
-    return Comparison(case, diffs, compared, k, r, t1 - t0, t2 - t1)
+    return diffs, compared
 
 
 #: Counters that show a mechanism ran (the matrix prints them, so that a case that compares

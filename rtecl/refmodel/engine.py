@@ -25,8 +25,10 @@ from rtecl import queues as Q
 from rtecl.engine import counters as C
 from rtecl.engine import records as R
 from rtecl.engine.config import EngineConfig
+from rtecl.engine.records import RayCost
 from rtecl.engine.memory import LATENCY_BINS, POOL_START, MemoryMap, leaf_record_bytes
 from rtecl.errors import InputError
+from rtecl.refmodel.costs import CostModel
 from rtecl.refmodel.geometry import GeometryModel
 from rtecl.refmodel.memory import Cache, Calendar, Channel, MemoryModel
 from rtecl.refmodel.structures import Structure, ref_index
@@ -63,13 +65,16 @@ class RefFrame:
     switches: list = dataclasses.field(default_factory=list)  # treelets: (cycle, unit, treelet, size)
 
 
-class ReferenceEngine(MemoryModel, TreeletQueues, GeometryModel):
+class ReferenceEngine(MemoryModel, TreeletQueues, GeometryModel, CostModel):
     """One engine (``cfg.units`` units) on one built image. With treelets the image is re-laid
     by its partition, unless ``treelets`` gives the partition the (re-laid) image already has;
     ``pool_capacity``: the treelet pool's first size (as ``rtecl.engine.engine.Engine``'s)."""
 
-    def __init__(self, image, config: EngineConfig | None = None, treelets=None, pool_capacity: int = 0):
+    def __init__(self, image, config: EngineConfig | None = None, treelets=None, pool_capacity: int = 0,
+                 costs: int = 0):
         self.cfg = cfg = config or EngineConfig()
+        #: Rule 54: per-ray costs of ``costs`` ray ids (None: not kept).
+        self.costs = np.zeros((costs, len(RayCost)), np.int64) if costs else None
         self.treelets = None
         if cfg.treelets:
             from rtecl.accel.treelets import partition
@@ -141,6 +146,7 @@ class ReferenceEngine(MemoryModel, TreeletQueues, GeometryModel):
             if k >= cap:
                 at = max(at, self.loaded_at[k - cap])
             self.shared["store_cycle_sum"] += at
+            self.ray_cost(int(self.ring[k]["id"]), RayCost.LATENCY, -at)
             self.transfer(self.map.ring + (k % self.ring_slots) * self.sizes["queue_ray"], self.sizes["queue_ray"], at)
             self.pointer_update(self.map.ring_pointers + self.sizes["queue_pointer"], at)  # the tail
             self.stored = k + 1
@@ -206,6 +212,7 @@ class ReferenceEngine(MemoryModel, TreeletQueues, GeometryModel):
         self.pointer_update(self.map.result_pointers, now)
         unit.c["rays_finished"] += 1
         unit.c["result_cycle_sum"] += now
+        self.ray_cost(t.id[k], RayCost.LATENCY, now)
         ht, prim, hu, hv = t.hit[k]
         self.results.append((now, t.id[k], prim, ht))
         res = np.zeros(1, Q.RESULT)
@@ -325,7 +332,9 @@ class ReferenceEngine(MemoryModel, TreeletQueues, GeometryModel):
                 t.ready = now + cfg.trav_latency
                 c["tc_trav_pipe"] += cfg.trav_latency
                 return 1
+            mark = self.cost_mark(unit)
             r, lines = self.fetch_node(unit, t.ref, now)
+            self.share_fetch(unit, t, mark, RayCost.NODE_BYTES, self.s.node_bytes)
             tested = self.accepted(now, lines - 1)
             if r > tested:  # rule 16: a miss
                 t.fetched = t.memwait = True
@@ -441,11 +450,12 @@ class ReferenceEngine(MemoryModel, TreeletQueues, GeometryModel):
         t = unit.top(GEOM)
         return t is not None and self.s.kind(t.ref) == "instance"
 
-    def run(self, shader) -> RefFrame:
-        """One frame of ``shader`` (rule 12: its primary rays stored at cycle 0)."""
+    def run(self, shader, pixels: np.ndarray | None = None) -> RefFrame:
+        """One frame of ``shader`` (rule 12: its primary rays stored at cycle 0); ``pixels``: the
+        frame's pixels in the order they are stored (default: all, in order)."""
         began = time.perf_counter()
         self.shader = shader
-        primaries = shader.begin(np.arange(shader.n_pixels))
+        primaries = shader.begin(np.arange(shader.n_pixels) if pixels is None else np.asarray(pixels, np.int64))
         self.store(primaries, np.zeros(len(primaries), np.int64))
         now = self.now
         while True:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from rtecl import queues as Q
+from rtecl.engine.records import COST_SHARE, RayCost
 from rtecl.refmodel.structures import far_to_hit, hit_better
 from rtecl.refmodel.threads import DONE, GEOM, TRAV
 from rtecl.refmodel.treelets import ACTIVE
@@ -20,14 +21,16 @@ class GeometryModel:
 
     # ---------------------------------------------------------------- geometry (rules 18-23)
 
-    def fetch_rows(self, unit, addrs, now, k):
-        """Rule 19: 16 B requests through the L1 vertex cache, the pass's k-th on: (the cycle
-        all are there, the pass's requests so far)."""
+    def fetch_rows(self, unit, t, addrs, now, k):
+        """Rule 19: 16 B requests of thread ``t`` through the L1 vertex cache, the pass's k-th
+        on: (the cycle all are there, the pass's requests so far)."""
+        mark = self.cost_mark(unit)
         ready = now
         for a in addrs:
             ready = max(ready, self.l1_request(unit, "vertex", a, now, k))
             k += 1
         unit.c["l1_vertex_bytes"] += 16 * len(addrs)
+        self.share_fetch(unit, t, mark, RayCost.VERTEX_BYTES, 16 * len(addrs))
         return ready, k
 
     def geom_miss(self, unit, t, ready, now, k):
@@ -60,12 +63,12 @@ class GeometryModel:
         k, last_accept = 0, now
         if not t.fetched:
             if s.indexed and not t.indexed:
-                r, k = self.fetch_rows(unit, [s.index_addr(i) for i in tris], now, 0)
+                r, k = self.fetch_rows(unit, t, [s.index_addr(i) for i in tris], now, 0)
                 t.indexed = True
                 if self.geom_miss(unit, t, r, now, k):
                     t.fetched = False  # the vertices are still to be asked for
                     return self.port_cycles(k)
-            r, k = self.fetch_rows(unit, [a for i in tris for a in s.vertex_addrs(i)], now, k)
+            r, k = self.fetch_rows(unit, t, [a for i in tris for a in s.vertex_addrs(i)], now, k)
             if self.geom_miss(unit, t, r, now, k):
                 return self.port_cycles(k)
             last_accept = self.accepted(now, k - 1)
@@ -82,6 +85,7 @@ class GeometryModel:
                 if not (t.near[q] <= t.far[q]):
                     continue
                 c["triangle_tests"] += 1
+                self.ray_cost(t.id[q], RayCost.TRIANGLE_TESTS, COST_SHARE)
                 base = s.instances[t.inst[q] - 1][2] if t.inst[q] else 0
                 prim = base + file_prim
                 tmax = t.tmax[q] if t.tmax[q] < t.best_t[q] else t.best_t[q]
@@ -107,7 +111,7 @@ class GeometryModel:
         addrs, root, base, index = s.instance(t.ref)
         k, last_accept = 0, now
         if not t.fetched:
-            r, k = self.fetch_rows(unit, addrs, now, 0)
+            r, k = self.fetch_rows(unit, t, addrs, now, 0)
             if self.geom_miss(unit, t, r, now, k):
                 return self.port_cycles(k)
             last_accept = self.accepted(now, k - 1)

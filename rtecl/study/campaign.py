@@ -25,16 +25,20 @@ from tqdm import tqdm
 from rtecl.errors import InputError, RteclError
 from rtecl.study.runs import QUICK_SIZE, STUDIES, Run, fidelity_runs, load_sweep, with_preset
 from rtecl.study.energy import format_energy_tables, write_energy_plot
+from rtecl.study.formats import heat_map_run
 from rtecl.versioning import model_version
 
 
-def run_inputs(run: Run, scene_hash: str, camera, ao, build_params, config: dict) -> dict:
+def run_inputs(run: Run, scene_hash: str, camera, ao, build_params, config: dict, seeds: int = 1) -> dict:
     """Everything a run's figures depend on besides the model's code: the scene's content, the
-    structure and its build parameters, the shader, the camera, the AO settings (seed included)
-    and the whole engine configuration."""
-    return {"scene_hash": scene_hash, "accel": run.accel, "build": build_params.as_dict(),
-            "shader": run.shader, "camera": dataclasses.asdict(camera), "ao": dataclasses.asdict(ao),
-            "engine": config}
+    structure and its build parameters, the shader, the camera, the AO settings (seed included),
+    the whole engine configuration and, above 1, the seeds it is run with (``--seeds``)."""
+    inputs = {"scene_hash": scene_hash, "accel": run.accel, "build": build_params.as_dict(),
+              "shader": run.shader, "camera": dataclasses.asdict(camera), "ao": dataclasses.asdict(ao),
+              "engine": config}
+    if seeds > 1:  # one seed keeps the key it always had
+        inputs["seeds"] = seeds
+    return inputs
 
 
 def run_key(inputs: dict) -> str:
@@ -61,13 +65,18 @@ class Task:
     spp: int
     device: str | None
     key: str
+    seeds: int = 1  #: exact frames with seeds 0 .. seeds - 1, each figure their mean (``--seeds``)
+    #: Where the run keeps its per-pixel L1 node bytes (<key>.npy, for the formats study's heat
+    #: maps; None: not kept)
+    heat_dir: str | None = None
 
 
-def plan(run: Run, scene, quick: bool, spp: int, device: str | None) -> Task:
+def plan(run: Run, scene, quick: bool, spp: int, device: str | None, seeds: int = 1,
+         heat_dir: str | None = None) -> Task:
     """The task of ``run`` on the loaded ``scene``."""
     inputs = run_inputs(run, scene.digest(), _camera(scene, quick, run.view), run.ao(spp), run.build_params,
-                        run.config.as_dict())
-    return Task(run, quick, spp, device, run_key(inputs))
+                        run.config.as_dict(), seeds)
+    return Task(run, quick, spp, device, run_key(inputs), seeds, heat_dir)
 
 
 def execute(task: Task) -> dict:
@@ -80,8 +89,22 @@ def execute(task: Task) -> dict:
     run = task.run
     sc = load_scene(run.scene)
     cam, cfg, ao, params = _camera(sc, task.quick, run.view), run.config, run.ao(task.spp), run.build_params
-    rec = simulate(sc, build(sc, run.accel, params), runtime(task.device), cam, ao, cfg, shader=run.shader).record
-    key = run_key(run_inputs(run, sc.digest(), cam, ao, params, rec["config"]))
+    img = build(sc, run.accel, params)
+    result = simulate(sc, img, runtime(task.device), cam, ao, cfg, shader=run.shader, seeds=task.seeds,
+                      costs=task.heat_dir is not None and task.seeds == 1)
+    rec = result.record
+    key = run_key(run_inputs(run, sc.digest(), cam, ao, params, rec["config"], task.seeds))
+    if result.costs is not None:
+        import numpy as np
+
+        from rtecl.engine import heat
+
+        nodes = heat.pixel_values(heat.ray_values(result.costs, "nodes", cfg, 0, None), result.pixel_of,
+                                  cam.width * cam.height)
+        path = Path(task.heat_dir) / f"{key}.npy"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(path, nodes.reshape(cam.height, cam.width).astype(np.float32))
+        rec["heatmap"] = str(path)
     if key != task.key:  # the scene file changed between planning and running
         raise InputError(f"scene {run.scene}: its content changed while the campaign ran")
     rec.update(status="ok", key=key, model_version=model_version(), scene_hash=sc.digest(),
@@ -244,7 +267,7 @@ def longest_first(tasks: list[Task], records: list[dict]) -> list[Task]:
 def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, spp: int = 16,
               device: str | None = None, echo=print, study: str = "design", cluster: str | None = None,
               reuse_stale: bool = False, preset: str | None = None, sweep: str | None = None,
-              only=None) -> list[dict]:
+              only=None, seeds: int = 1) -> list[dict]:
     """Run every configuration of ``study`` without a current record in ``out/results.jsonl``;
     write its tables and plots.
 
@@ -254,7 +277,9 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
     ``reuse_stale`` also takes a record of an older model (marked in tables.md). ``preset``
     (rtecl.preset) sets every run's inputs beneath the study's own (``runs.with_preset``);
     ``sweep``, a sweep file (``runs.load_sweep``), replaces the fidelity study's values;
-    ``only(run)`` keeps a subset of the study's runs (a benchmark's). Raises
+    ``only(run)`` keeps a subset of the study's runs (a benchmark's); ``seeds`` above 1 runs each
+    configuration with that many seeds, and the studies report whether each comparison they draw
+    exceeds the seed-to-seed spread (rtecl.study.spread). Raises
     ``CampaignFailed`` at the end if any run failed (they are recorded and retried on resume).
     """
     from rtecl.catalog import load_scene
@@ -296,7 +321,8 @@ def reproduce(scenes: list[str], out: Path, jobs: int = 1, quick: bool = False, 
                 continue
             if chosen_preset is not None:
                 run = with_preset(run, chosen_preset)
-            task = plan(run, sc, quick, spp, device)
+            heat_dir = str(out / "heat") if study == "formats" and heat_map_run(run) else None
+            task = plan(run, sc, quick, spp, device, seeds, heat_dir)
             if task.key in chosen:
                 continue
             chosen[task.key] = ok.get(task.key)

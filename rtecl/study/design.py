@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from rtecl.engine.report import FIGURES
+from rtecl.study.spread import figure_spread, seeds_of, verdict_agreement
 from rtecl.study.claims import check
 from rtecl.study.plotting import colours, save
 from rtecl.study.published import COMPARED_WITH, CONFERENCE, consistent
@@ -86,7 +87,7 @@ _PUBLISHED_KEY = {ours: theirs for theirs, ours in COMPARED_WITH.items()}
 
 def _cell(rec, key, fmt, scale, published):
     v = rec.get(key)
-    ours = "-" if v is None else fmt.format(v * scale)
+    ours = "-" if v is None else fmt.format(v * scale) + figure_spread(rec, key, fmt, scale)
     pub_key = _PUBLISHED_KEY.get(key, key)
     if published and pub_key in published:
         return f"{ours} ({fmt.format(published[pub_key] * scale)})"
@@ -117,6 +118,10 @@ def format_tables(records: list[dict]) -> str:
     lines = ["# rtecl reproduce", "",
              "Figures as defined in SPEC §5. For Conference, the published figures of SPEC §6 are in "
              "parentheses (the study's mesh differs slightly: see SPEC §6).", "", READING, ""]
+    k = max(seeds_of(r) for r in records)
+    if k > 1:
+        lines += [f"Each figure is the mean of {k} exact frames with seeds 0 to {k - 1}, ± their standard "
+                  "deviation; each claim says whether every seed gives its verdict (rtecl.study.spread).", ""]
     for scene in dict.fromkeys(r["scene"] for r in records):
         recs = [r for r in records if r["scene"] == scene]
         r0 = recs[0]
@@ -138,7 +143,9 @@ def format_tables(records: list[dict]) -> str:
         by = design_records(recs)
         if by:
             lines += ["### The design's claims (SPEC §6)", ""]
-            lines += [f"- **{'holds' if v.holds else 'does not hold'}**: {v.claim} ({v.figures})" for v in check(by)]
+            agree = verdict_agreement(check, by)
+            lines += [f"- **{'holds' if v.holds else 'does not hold'}**: {v.claim} ({v.figures})"
+                      + (f"; {agree[j]}" if agree else "") for j, v in enumerate(check(by))]
             lines.append("")
     return "\n".join(lines)
 

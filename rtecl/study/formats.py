@@ -203,4 +203,32 @@ def write_format_plots(records: list[dict], out: Path) -> list[Path]:
     figure("formats_memory.png", [("bytes filled from main memory per ray", lambda r: per_ray(r, "fill"),
                                    _every_setup, None)], "bytes per ray")
     figure("formats_throughput.png", [("throughput", lambda r: r["throughput_mrays"], _every_setup, None)], "Mrays/s")
+    return paths + write_format_heatmaps(records, out)
+
+
+def heat_map_run(run) -> bool:
+    """Whether a formats run keeps its per-pixel node bytes for a heat map: L2 and treelets off
+    (the bytes a structure's rays fetch do not depend on the L2)."""
+    o = dict(run.options)
+    return not o.get("l2") and not o.get("treelets")
+
+
+def write_format_heatmaps(records: list[dict], out: Path) -> list[Path]:
+    """Per scene and vertex layout, one heat map per structure of the L1 node bytes each pixel's
+    rays fetched (tail, L2 and treelets off), all at one scale, so that a colour is the same
+    bytes in every structure's map: heat_nodes_<scene>_<layout>_<accel>.png."""
+    from rtecl.heatmap import write_heatmap
+
+    paths = []
+    for scene, rows in by_scene(records).items():
+        for layout in VERTEX_LAYOUTS:
+            maps = {accel: np.load(r["heatmap"]) for (accel, lay), setups in rows.items() if lay == layout
+                    for r in [setups.get((False, False))] if r and r.get("heatmap") and Path(r["heatmap"]).exists()}
+            if not maps:
+                continue
+            scale = (0.0, max(float(m.max()) for m in maps.values()) or 1.0)
+            for accel, values in sorted(maps.items(), key=lambda kv: _rank(kv[0], FORMAT_ACCELS)):
+                paths.append(out / f"heat_nodes_{scene}_{layout}_{accel}.png")
+                write_heatmap(paths[-1], values, "nodes", "node bytes", scale=scale,
+                              title=f"{scene}, {accel}, {layout} vertices: L1 node bytes per pixel (tail, L2 off)")
     return paths

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rtecl.study.spread import ratio_spread
+
 import numpy as np
 
 from rtecl.study.plotting import colours
@@ -61,13 +63,16 @@ def format_unit_tables(records: list[dict]) -> str:
     lines = ["# rtecl reproduce --study units", "",
              "Tail shaders on the B-KD tree, SPEC §5's figures. Throughput in Mrays/s with the speedup "
              "over one unit (ideal: the unit count); DRAM: memory traffic (fills and rays) per second and, "
-             "at finite bandwidth, its utilisation; the busiest part of the largest machine.", ""]
+             "at finite bandwidth, its utilisation; the busiest part of the largest machine. Run with several "
+             "seeds, a speedup shows ± its seed-to-seed standard deviation, and ~ where it is within twice of "
+             "that from 1 (rtecl.study.spread).", ""]
     for (scene, memory), setups in _series(records).items():
         counts = sorted({n for s in setups.values() for n in s})
         r0 = next(iter(next(iter(setups.values())).values()))
         lines += [f"## {scene}, {memory}", "", f"{r0['width']}x{r0['height']}, {r0['spp']} AO rays per pixel", ""]
         for title, cell in (
-            ("throughput Mrays/s (speedup)", lambda r, one: f"{r['throughput_mrays']:.1f} ({r['throughput_mrays'] / one['throughput_mrays']:.2f}x)"),
+            ("throughput Mrays/s (speedup)", lambda r, one: f"{r['throughput_mrays']:.1f} ({r['throughput_mrays'] / one['throughput_mrays']:.2f}x"
+             f"{ratio_spread(r, one, 'throughput_mrays') if r is not one else ''})"),
             ("DRAM GB/s (utilisation; of the busiest channel)", lambda r, one: f"{r['mem_bw_gbs']:.1f}" + (
                 f" ({r['dram_utilisation']:.0%}; {r['dram_channel_utilisation_max']:.0%})"
                 if r.get("dram_utilisation") is not None else "")),
