@@ -9,13 +9,14 @@
 #include "engine_machine.h"
 
 /* The counters a fetch's costs are read from, before it: L1 requests, L1 misses (a fetch asks one
- * L1 only), L2 misses. */
-typedef struct { ulong requests, misses, l2_misses; } CostMark;
+ * L1 only), L1 merged misses, L2 misses. */
+typedef struct { ulong requests, misses, merged, l2_misses; } CostMark;
 
 ALWAYS_INLINE CostMark cost_mark(const Unit *unit)
 {
     return (CostMark){COUNT(unit, L1_NODE_ACCESS) + COUNT(unit, L1_VERTEX_ACCESS),
                       COUNT(unit, L1_NODE_MISS) + COUNT(unit, L1_VERTEX_MISS),
+                      COUNT(unit, L1_NODE_MERGED) + COUNT(unit, L1_VERTEX_MERGED),
                       COUNT(unit, L2_NODE_MISS) + COUNT(unit, L2_VERTEX_MISS)};
 }
 
@@ -41,6 +42,7 @@ ALWAYS_INLINE void share_fetch(const Machine *machine, const Unit *unit, __globa
         c[kind] += bytes * share;
         c[COST_L1_REQUESTS] += (uint)(now.requests - mark.requests) * share;
         c[kind == COST_NODE_BYTES ? COST_L1_NODE_MISSES : COST_L1_VERTEX_MISSES] += (uint)(now.misses - mark.misses) * share;
+        c[COST_L1_MERGED] += (uint)(now.merged - mark.merged) * share;
         c[COST_L2_MISSES] += (uint)(now.l2_misses - mark.l2_misses) * share;
         if (kind == COST_NODE_BYTES) c[COST_NODE_FETCHES] += share;
     }

@@ -92,7 +92,7 @@ def _stream_rays(path, image_path):
                    "pixel's --heatmap-of, summed over its rays, a packet's shared costs split over its rays "
                    "(rtecl.engine.heat).")
 @click.option("--heatmap-of", type=registry("rtecl.engine.heat", "QUANTITIES"), default="nodes", show_default=True,
-              help="nodes / vertices: bytes from the L1 node / vertex cache; misses: L1 misses; latency: "
+              help="nodes / vertices: bytes from the L1 node / vertex cache; misses: L1 misses and merged misses; latency: "
                    "cycles from store to result; energy: nJ of the caches, memory fills and tests (the first "
                    "--energy-preset; leakage and ray records not per pixel).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None,
@@ -120,8 +120,7 @@ def simulate(scene_name, accel, shader, in_flight, spp, width, height, seed, ao_
     from rtecl.engine.limits import check_frame
     from rtecl.engine.report import format_column
     from rtecl.engine.tiles import SampleParams, strata
-    from rtecl.config_options import given_on_command_line
-    from rtecl.config_options import frame_params
+    from rtecl.config_options import frame_params, given_on_command_line
     from rtecl.imagefile import check_image_path, write_image
 
     for path, option in ((json_path, "--json"), (image_path, "--image"), (stats_path, "--stats")):

@@ -242,11 +242,12 @@ def _build_scene(path: Path, name: str, meshes: list) -> Scene:
 
 
 def scene_from_triangles(name: str, source: str, triangles: np.ndarray, instances=(), label=None,
-                         objects=None) -> Scene:
+                         objects=None, emission=None) -> Scene:
     """A ``Scene`` of world-space triangles ((T, 3, 3), any float dtype) in input order.
 
     Casts to float32, drops the zero-area triangles (``degenerate``) and numbers the rest by their
-    input index. ``label`` (default: the name) starts error messages.
+    input index. ``label`` (default: the name) starts error messages. ``emission``: each input
+    triangle's emitted radiance, or None.
     """
     label = label or name
     with np.errstate(over="ignore", invalid="ignore"):
@@ -266,6 +267,7 @@ def scene_from_triangles(name: str, source: str, triangles: np.ndarray, instance
         dropped_degenerate=int(len(tris) - keep.sum()),
         instances=tuple(instances),
         objects=dict(objects or {}),
+        emission=None if emission is None else np.asarray(emission, np.float32)[keep],
     )
 
 

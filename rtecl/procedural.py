@@ -92,18 +92,23 @@ class _Builder:
     """Collects placed meshes into world triangles plus their ``Instance`` records."""
 
     def __init__(self):
-        self.chunks, self.instances, self.count, self.objects = [], [], 0, {}
+        self.chunks, self.instances, self.count, self.objects, self.glow = [], [], 0, {}, []
 
-    def place(self, mesh: str, local: np.ndarray, transform: np.ndarray | None = None) -> None:
+    def place(self, mesh: str, local: np.ndarray, transform: np.ndarray | None = None,
+              emission: np.ndarray | None = None) -> None:
+        """Place ``local`` (its own frame) by ``transform``; ``emission``: each of its
+        triangles' emitted radiance (None: none emits)."""
         transform = np.eye(4) if transform is None else transform
         self.objects.setdefault(mesh, np.asarray(local, np.float32))
         self.chunks.append(local @ transform[:3, :3].T + transform[:3, 3])
+        self.glow.append(np.zeros(len(local), np.float32) if emission is None else emission)
         self.instances.append(Instance(mesh=mesh, transform=transform, first=self.count, count=len(local)))
         self.count += len(local)
 
     def scene(self, name: str) -> Scene:
+        glow = np.concatenate(self.glow)
         return scene_from_triangles(name, f"builtin:{name}", np.concatenate(self.chunks), self.instances,
-                                    objects=self.objects)
+                                    objects=self.objects, emission=glow if glow.any() else None)
 
 
 def _check_size(size: float) -> float:
@@ -164,20 +169,28 @@ def _shelf(h: float, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def _pendant_lamp(h: float) -> np.ndarray:
-    """A lamp hanging from the ceiling (its frame's origin) on a thin cord, with a round shade."""
+#: The room's lights (the diffuse workload's emitters, rtecl.host.diffuse): each lamp's bulb or
+#: globe, its radiance (in the sky's units: a bulb of 6 cm lights the table below it about as the
+#: sky would).
+LAMP_RADIANCE = {"pendant_lamp": 150.0, "floor_lamp": 12.0}
+
+
+def _pendant_lamp(h: float) -> tuple[np.ndarray, int]:
+    """A lamp hanging from the ceiling (its frame's origin) on a thin cord, with a round shade;
+    and how many of its triangles, the last, are the bulb."""
     cord = _cylinder(0.006, -1.2, 0.0, h, caps=False)
     shade = _lathe(np.array([0.03, 0.12, 0.25, 0.25]), np.array([-1.2, -1.25, -1.45, -1.46]),
                    max(8, _cells(2 * np.pi * 0.25, h)))
     bulb = _uv_sphere(0.06, h, center=(0.0, -1.42, 0.0))
-    return np.concatenate([cord, shade, bulb])
+    return np.concatenate([cord, shade, bulb]), len(bulb)
 
 
-def _floor_lamp(h: float) -> np.ndarray:
+def _floor_lamp(h: float) -> tuple[np.ndarray, int]:
+    """A standing lamp with a globe; and how many of its triangles, the last, are the globe."""
     base = _cylinder(0.18, 0.0, 0.03, h)
     pole = _cylinder(0.015, 0.03, 1.6, h, caps=False)
     globe = _uv_sphere(0.22, h, center=(0.0, 1.75, 0.0))
-    return np.concatenate([base, pole, globe])
+    return np.concatenate([base, pole, globe]), len(globe)
 
 
 def _vase(h: float) -> np.ndarray:
@@ -232,9 +245,11 @@ def room(size: float = 1.0) -> Scene:
     shelf = _shelf(hf, rng)
     placements += [("shelf", shelf, _rot_y(0.0, (x, 0.0, 0.0))) for x in (2.0, 6.0, 10.0)]
     placements += [("cabinet", _cabinet(hf), _rot_y(np.pi, (cx, 0.0, lz)))]
-    lamp = _pendant_lamp(hf * 0.5)
+    lamp, bulb = _pendant_lamp(hf * 0.5)
+    standing, globe = _floor_lamp(hf * 0.5)
+    glowing = {"pendant_lamp": bulb, "floor_lamp": globe}
     placements += [("pendant_lamp", lamp, _rot_y(0.0, (cx + x, ly, cz))) for x in (-2.2, 0.0, 2.2)]
-    placements += [("floor_lamp", _floor_lamp(hf * 0.5), _rot_y(0.0, p)) for p in ((0.5, 0, 0.6), (11.5, 0, 7.4))]
+    placements += [("floor_lamp", standing, _rot_y(0.0, p)) for p in ((0.5, 0, 0.6), (11.5, 0, 7.4))]
     vase = _vase(hf * 0.35)
     placements += [("vase", vase, _rot_y(0.3 * i, (cx + x, 0.75, cz + 0.1 * i))) for i, x in enumerate((-1.5, 0.2, 1.9))]
     meshes = {}
@@ -242,7 +257,11 @@ def room(size: float = 1.0) -> Scene:
         local = meshes.setdefault(mesh, local)
         if b.count + len(local) > budget and b.count > 0 and size < 0.5:
             continue
-        b.place(mesh, local, transform)
+        emission = None
+        if mesh in glowing:
+            emission = np.zeros(len(local), np.float32)
+            emission[len(local) - glowing[mesh]:] = LAMP_RADIANCE[mesh]
+        b.place(mesh, local, transform, emission)
     return b.scene("room")
 
 

@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 from rtecl.camera import Camera
 from rtecl.host.ao import AOParams, ao_image, ao_rays
-from rtecl.host.diffuse import DiffuseParams, bounce_rays, diffuse_image
+from rtecl.host.diffuse import DiffuseParams, PathIds, bounce_rays, diffuse_image, light_rays, lit_image
 from rtecl.scene import Scene
 from rtecl.trace import Tracer
 
@@ -83,39 +83,57 @@ def render_ao(scene: Scene, tracer: Tracer, camera: Camera, params: AOParams,
 def render_diffuse(scene: Scene, tracer: Tracer, camera: Camera, params: DiffuseParams,
                    progress: bool = False) -> RenderResult:
     """One primary ray per pixel, then ``params.spp`` paths of ``params.depth`` diffuse bounces
-    per hit (rtecl.host.diffuse), bounce by bounce for a batch of pixels at a time: the image
-    the engine's diffuse shaders give, bit for bit; with each pixel's work counts."""
+    per hit, with a next-event ray at every vertex where the scene has emitters
+    (rtecl.host.diffuse), vertex by vertex for a batch of pixels at a time: the image the
+    engine's diffuse shaders give, bit for bit; with each pixel's work counts."""
     start = time.perf_counter()
     primary = camera.rays()
     first = tracer.trace(primary)
     n, spp, depth = len(primary), params.spp, params.depth
+    lights = scene.lights is not None
+    ids = PathIds(n, params, lights)
     escapes = np.zeros((n, depth + 1), np.int64)
+    weight, lit = (np.zeros(ids.count), np.zeros(ids.count, bool)) if lights else (None, None)
     nodes, tris = first.nodes.astype(np.int64), first.tris.astype(np.int64)
-    trace_s, bounces = first.kernel_s, 0
+    trace_s, traced = first.kernel_s, 0
+
+    def trace(rays, any_hit, owner):
+        nonlocal trace_s, traced
+        res = tracer.trace(rays, any_hit=any_hit)
+        trace_s += res.kernel_s
+        traced += len(rays)
+        nodes[:] += np.bincount(owner, weights=res.nodes, minlength=n).astype(np.int64)
+        tris[:] += np.bincount(owner, weights=res.tris, minlength=n).astype(np.int64)
+        return res
+
     step = max(1, PIXEL_BATCH // spp)
     for s in tqdm(range(0, n, step), desc="paths", unit="batch", disable=not progress, leave=False):
         pixels = np.arange(s, min(n, s + step))
         pixels = pixels[first.prim[pixels] >= 0]
         pix, paths = np.repeat(pixels, spp), np.tile(np.arange(spp), len(pixels))
-        prim = first.prim[pix]
-        rays = bounce_rays(primary[pix], first.t[pix], prim, scene.normals(prim), pix, paths, 1, params,
-                           scene.diagonal)
-        for d in range(1, depth + 1):
-            if not len(rays):
+        rays, t, prim = primary[pix], first.t[pix], first.prim[pix]  # vertex 0: the primary hits
+        for v in range(depth + 1):
+            if not len(pix):
                 break
-            res = tracer.trace(rays)
-            trace_s += res.kernel_s
-            bounces += len(rays)
-            nodes += np.bincount(pix, weights=res.nodes, minlength=n).astype(np.int64)
-            tris += np.bincount(pix, weights=res.tris, minlength=n).astype(np.int64)
-            np.add.at(escapes[:, d], pix[~res.hit], 1)
-            if d == depth:  # still hitting after the last bounce: the ambient stand-in
+            normals = scene.normals(prim)
+            if lights:
+                shadow, w = light_rays(rays, t, normals, pix, paths, v, params, scene)
+                lid = ids.light(pix, paths, v)
+                weight[lid] = w
+                lit[lid[~trace(shadow, True, pix).hit]] = True
+            if v == depth:
+                break
+            bounce = bounce_rays(rays, t, prim, normals, pix, paths, v + 1, params, scene.diagonal)
+            res = trace(bounce, False, pix)
+            np.add.at(escapes[:, v + 1], pix[~res.hit], 1)
+            if v + 1 == depth:  # still hitting after the last bounce: the ambient stand-in
                 np.add.at(escapes[:, 0], pix[res.hit], 1)
-            on = res.hit if d < depth else np.zeros(len(rays), bool)
-            pix, paths = pix[on], paths[on]
-            rays = bounce_rays(rays[on], res.t[on], res.prim[on], scene.normals(res.prim[on]), pix, paths, d + 1,
-                               params, scene.diagonal)
+            on = res.hit
+            pix, paths, rays, t, prim = pix[on], paths[on], bounce[on], res.t[on], res.prim[on]
     shape = (camera.height, camera.width)
-    img = diffuse_image(escapes, first.hit, params).reshape(shape)
-    return RenderResult(img, n, bounces, trace_s, time.perf_counter() - start, nodes.reshape(shape),
+    if lights:
+        img = lit_image(ids, weight, lit, scene.emission_of(first.prim), params)
+    else:
+        img = diffuse_image(escapes, first.hit, params)
+    return RenderResult(img.reshape(shape), n, traced, trace_s, time.perf_counter() - start, nodes.reshape(shape),
                         tris.reshape(shape))

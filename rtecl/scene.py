@@ -43,6 +43,9 @@ class Scene:
     #: in the mesh's own order (degenerate ones included). The two-level hierarchy builds its
     #: shared bottom trees from these.
     objects: dict = dataclasses.field(default_factory=dict)
+    #: Each triangle's emitted radiance (float32 (T,), two-sided), or None: a scene without
+    #: emitters. Only the built-in room has any (its lamps); no loader reads materials.
+    emission: np.ndarray | None = None
 
     def __post_init__(self):
         t = self.triangles
@@ -83,6 +86,26 @@ class Scene:
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         n[idx < 0] = 0
         return n.astype(np.float32)
+
+    def emission_of(self, prims: np.ndarray) -> np.ndarray:
+        """The emitted radiance (float64) of triangles given by *file* index (0 for none)."""
+        if self.emission is None:
+            return np.zeros(len(prims))
+        lookup = self._prim_lookup()
+        prims = np.asarray(prims)
+        return np.where(prims >= 0, self.emission[lookup[np.clip(prims, 0, len(lookup) - 1)]], 0.0).astype(np.float64)
+
+    @functools.cached_property
+    def lights(self):
+        """The emitters, for next-event rays: (rows of ``triangles`` that emit, the cumulative
+        sum of their radiance x area, that sum: the lights' total), or None without emitters."""
+        if self.emission is None or not np.any(self.emission > 0):
+            return None
+        rows = np.flatnonzero(self.emission > 0)
+        t = self.triangles[rows].astype(np.float64)
+        area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        cdf = np.cumsum(area * self.emission[rows])
+        return rows, cdf, float(cdf[-1])
 
     def _prim_lookup(self) -> np.ndarray:
         # Map file index -> row of `triangles` (-1 for dropped ones); cached on the frozen object.

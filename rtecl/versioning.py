@@ -74,6 +74,11 @@ EQUIVALENT = {
         "default), the per-ray costs of heat maps (kernels/engine_costs.h, compiled out unless asked) and "
         "the simulate command moved into rtecl.cli_simulate: every counter, cycle, channel's bytes, "
         "latency histogram and pixel of the 72-run dump identical"),
+    "0.1.0+724bbf9e33f2": (
+        "0.1.0+eb4d24266476", "d10c372",
+        "issue 15/16 item 2: next-event rays to emitters in the diffuse workload (the room's lamps emit: "
+        "Scene.emission, its geometry unchanged) and merged misses among the per-ray costs: every counter, "
+        "cycle, channel's bytes, latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+c8d0f64b6e4f": (
         "0.1.0+eb4d24266476", "d10c372",
         "the reference model's geometry unit moved into rtecl.refmodel.geometry (under 600 lines a module), "

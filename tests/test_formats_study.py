@@ -6,6 +6,8 @@ import hashlib
 import json
 import math
 
+import numpy as np
+
 from rtecl.accel import BuildParams
 from rtecl.camera import camera_for
 from rtecl.study.campaign import plan
@@ -149,3 +151,28 @@ def test_tables_and_plots_of_every_format_on_hand_made_records(tmp_path):
     assert [p.name for p in paths] == ["formats_bytes.png", "formats_hit_rates.png", "formats_memory.png",
                                        "formats_throughput.png"]
     assert all(p.read_bytes()[:8] == PNG for p in paths)
+
+
+def test_the_formats_heat_maps_share_one_scale(tmp_path):
+    from rtecl.heatmap import read_heatmap_scale
+    from rtecl.study.formats import write_format_heatmaps
+
+    records = []
+    for i, accel in enumerate(("bkd", "bvh4", "cwbvh")):
+        values = np.full((6, 8), 10.0 * (i + 1), np.float32)
+        values[0, 0] = 0
+        np.save(tmp_path / f"{accel}.npy", values)
+        for l2, tl in ((False, False), (True, False)):
+            records.append({"scene": "room", "accel": accel, "vertex_layout": "copies", "l2": l2, "treelets": tl,
+                            **({"heatmap": str(tmp_path / f"{accel}.npy")} if not l2 else {})})
+    paths = write_format_heatmaps(records, tmp_path)
+    assert [p.name for p in paths] == [f"heat_nodes_room_copies_{a}.png" for a in ("bkd", "bvh4", "cwbvh")]
+    assert {(read_heatmap_scale(p)["scale_min"], read_heatmap_scale(p)["scale_max"]) for p in paths} == {(0.0, 30.0)}
+
+
+def test_a_cell_shows_its_seed_to_seed_spread():
+    from rtecl.study.spread import figure_spread
+
+    rec = {"x": 2.0, "seeds": {"seeds": [0, 1], "figures": {"x": {"values": [1.0, 3.0], "sd": 1.4142}}}}
+    assert figure_spread(rec, "x", "{:.1f}") == " ±1.4"
+    assert figure_spread({"x": 2.0}, "x", "{:.1f}") == ""

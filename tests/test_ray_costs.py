@@ -40,6 +40,7 @@ def test_every_shared_cost_adds_up_to_its_counter(rt, scene, accel, shader, cfg)
     assert k[RayCost.L1_NODE_MISSES] == COST_SHARE * c["l1_node_miss"]
     assert k[RayCost.L1_VERTEX_MISSES] == COST_SHARE * c["l1_vertex_miss"]
     assert k[RayCost.L2_MISSES] == COST_SHARE * (c["l2_node_miss"] + c["l2_vertex_miss"])
+    assert k[RayCost.L1_MERGED] == COST_SHARE * (c["l1_node_merged"] + c["l1_vertex_merged"])
     assert k[RayCost.NODE_FETCHES] == COST_SHARE * c["node_fetches"]
     assert k[RayCost.TRIANGLE_TESTS] == COST_SHARE * c["triangle_tests"]
     assert k[RayCost.LATENCY] == c["result_cycle_sum"] - c["store_cycle_sum"]

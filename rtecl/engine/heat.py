@@ -20,7 +20,8 @@ from rtecl.engine.energy import EnergyConfig
 from rtecl.engine.records import COST_SHARE, PACKET, RayCost
 
 #: The quantities a heat map shows: name -> its unit.
-QUANTITIES = {"nodes": "node bytes", "vertices": "vertex bytes", "misses": "L1 misses", "latency": "cycles",
+QUANTITIES = {"nodes": "node bytes", "vertices": "vertex bytes", "misses": "L1 misses and merged misses",
+              "latency": "cycles",
               "energy": "nJ"}
 
 
@@ -49,8 +50,9 @@ def ray_values(costs: np.ndarray, quantity: str, cfg: EngineConfig, planes: int,
         return costs[:, k.NODE_BYTES] / COST_SHARE
     if quantity == "vertices":
         return costs[:, k.VERTEX_BYTES] / COST_SHARE
-    if quantity == "misses":
-        return (costs[:, k.L1_NODE_MISSES].astype(np.float64) + costs[:, k.L1_VERTEX_MISSES]) / COST_SHARE
+    if quantity == "misses":  # fills and merged misses alike: requests that found no line there
+        return (costs[:, k.L1_NODE_MISSES].astype(np.float64) + costs[:, k.L1_VERTEX_MISSES]
+                + costs[:, k.L1_MERGED]) / COST_SHARE
     if quantity == "latency":
         return costs[:, k.LATENCY].astype(np.float64)
     return ray_energy_pj(costs, cfg, planes, e) / 1e3

@@ -201,6 +201,7 @@ class RayCost(enum.IntEnum):
     NODE_FETCHES = 6  #: node fetches (each a node test of the whole thread)
     TRIANGLE_TESTS = 7  #: the ray's triangle tests
     LATENCY = 8  #: cycles from the ray's store to its result
+    L1_MERGED = 9  #: L1 requests (node and vertex) that found their line still in flight (a merged miss)
 
 
 #: The unit shared costs are kept in (``RayCost``): twelfths, whole for shares of 1 to 4 rays.

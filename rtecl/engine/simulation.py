@@ -185,7 +185,9 @@ def _record(scene, image, camera, ao, config, shader, frame, record_bytes, devic
         "provenance": provenance, "workload": "ao",
     }
     if isinstance(ao, DiffuseParams):
-        rec.update(workload="diffuse", depth=ao.depth, albedo=ao.albedo, sky=ao.sky)
+        lit = scene.lights is not None
+        rec.update(workload="diffuse", depth=ao.depth, albedo=ao.albedo, next_event_rays=lit,
+                   sky=None if lit else ao.sky, ambient=None if lit else ao.ambient)
     if stream is not None:
         rec.update(dict.fromkeys(("width", "height", "spp", "seed", "ao_length", "ao_pattern", "ao_packets")),
                    shader=stream.name, workload="rays", stream_rays=stream.n_pixels,

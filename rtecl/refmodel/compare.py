@@ -170,6 +170,9 @@ MATRIX = [
          in_flight=2, spp=3, size=8, engine={"treelets": True, "mem_gbs": 10.0}),
     Case("diffuse-sampled-tail-treelets", workload="diffuse", spp=2, size=20, sample_tiles=0.5,
          engine={"treelets": True, "queue_capacity": 48}),
+    # The room has lamps (next-event rays); the city has none (sky light).
+    Case("diffuse-city-sky-continuation-in-flight-2", workload="diffuse", scene="city", shader="continuation",
+         in_flight=2, spp=3, depth=3, size=10),
 ]
 
 #: Some of the matrix, chosen so that every mechanism runs once: what the suite checks.

@@ -19,7 +19,7 @@ class CostModel:
         """The counters a fetch's costs come from, before it."""
         c = unit.c
         return (c["l1_node_access"] + c["l1_vertex_access"], c["l1_node_miss"] + c["l1_vertex_miss"],
-                c["l2_node_miss"] + c["l2_vertex_miss"])
+                c["l2_node_miss"] + c["l2_vertex_miss"], c["l1_node_merged"] + c["l1_vertex_merged"])
 
     def share_fetch(self, unit, t, mark, kind, nbytes):
         """Rule 54: a fetch since ``mark`` of ``nbytes`` of ``kind``, shared over ``t``'s rays."""
@@ -38,6 +38,7 @@ class CostModel:
             row[RayCost.L1_NODE_MISSES if kind == RayCost.NODE_BYTES else RayCost.L1_VERTEX_MISSES] += \
                 (now[1] - mark[1]) * share
             row[RayCost.L2_MISSES] += (now[2] - mark[2]) * share
+            row[RayCost.L1_MERGED] += (now[3] - mark[3]) * share
             if kind == RayCost.NODE_BYTES:
                 row[RayCost.NODE_FETCHES] += share
 
