@@ -60,7 +60,8 @@ def test_pixel_energy_is_the_frames_dynamic_energy_of_caches_fills_and_tests(rt)
 def test_a_ray_id_belongs_to_its_pixel(rt):
     sc, img, cam, ao = frame_inputs(Case("x", size=12, spp=3))
     n = cam.width * cam.height
-    for params, per in ((ao, 3), (DiffuseParams(spp=3, depth=2), 6)):
+    assert sc.lights is not None  # the room's lamps: a diffuse path has 2 bounces and 3 next-event rays
+    for params, per in ((ao, 3), (DiffuseParams(spp=3, depth=2), 3 * 5)):
         r = simulate(sc, img, rt, cam, params, EngineConfig(), costs=True)
         ids = np.arange(len(r.pixel_of))
         assert len(ids) == n * (1 + per)
