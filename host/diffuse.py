@@ -267,9 +267,11 @@ class DiffuseShader:
         rays = np.zeros((len(pos), 8), np.float32)
         rays[:, [0, 1, 2, 4, 5, 6]] = self._last[pixel * self.params.spp + path]
         depth = self.params.depth
-        # How paths end: escaped at their bounce, or hitting after the last (column 0).
+        # How paths end: escaped at their bounce, or hitting after the last (column 0); only a
+        # scene without emitters is lit by how they end.
         ended = ~hit | (d == depth)
-        self._escaped.append(pixel[ended] * (depth + 1) + np.where(hit[ended], 0, d[ended]))
+        if not self.L:
+            self._escaped.append(pixel[ended] * (depth + 1) + np.where(hit[ended], 0, d[ended]))
         # A bounce that hits is a path vertex: its next bounce (if one is left), its next-event ray.
         parts = self._from(pos[hit], rays[hit], hit_t[pos][hit], hit_prim[pos][hit], pixel[hit], path[hit], d[hit])
         parts += self._new_paths(results, is_primary, pos, pixel, path, ended)

@@ -10,15 +10,13 @@ text chunks keep strings only), so that a tool reads the numbers behind a colour
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from rtecl.errors import InputError, InternalError
-from rtecl.imagefile import check_image_path, read_image
+from rtecl.imagefile import check_image_path, encode
 from rtecl.outputs import check_output
 
 #: Perceptually uniform and monotone in lightness: a brighter pixel always holds more, in grey too.
@@ -155,30 +153,11 @@ def _false_colour(values: np.ndarray, lo: float, hi: float, label: str, title: s
 
 
 def _write(path, ext: str, pixels: np.ndarray, fmt: str, metadata: dict) -> None:
-    """Encode ``pixels`` with ``metadata`` (``_metadata``'s keys) into a scratch file, check that
-    both read back, then copy the bytes to ``path`` flushed and fsynced: OpenImageIO does not
-    report every failed write (a full disk passes silently; rtecl.imagefile), and an OSError
-    here names the file."""
-    h, w, channels = pixels.shape
-    spec = oiio.ImageSpec(w, h, channels, fmt)
-    for key, value in metadata.items():
-        spec.attribute("ImageDescription" if key == "description" else f"rtecl:{key}", value)
-    with tempfile.TemporaryDirectory(prefix="rtecl-heatmap-") as scratch:
-        tmp = str(Path(scratch) / f"heatmap{ext}")
-        out = oiio.ImageOutput.create(tmp)
-        if out is None:
-            raise InputError(f"{path}: cannot create image writer: {oiio.geterror()}")
-        try:
-            if not out.open(tmp, spec) or not out.write_image(pixels):
-                raise InputError(f"{path}: cannot write image: {out.geterror()}")
-        finally:
-            out.close()
-        if read_image(tmp).shape != (h, w):
-            raise InputError(f"{path}: the encoded heat map did not read back as {w}x{h}")
+    """Encode ``pixels`` with ``metadata`` (``_metadata``'s keys) through rtecl.imagefile.encode,
+    checking that the metadata reads back too."""
+    def kept(tmp):
         if _metadata(tmp) != metadata:
             raise InternalError(f"{path}: the {ext} writer did not keep the heat map's metadata")
-        data = Path(tmp).read_bytes()
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+
+    encode(path, ext, pixels, fmt, {("ImageDescription" if k == "description" else f"rtecl:{k}"): v
+                                    for k, v in metadata.items()}, check=kept)

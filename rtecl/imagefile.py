@@ -42,19 +42,35 @@ def write_image(path: str | Path, image: np.ndarray) -> None:
         enc = np.where(image <= 0.0031308, 12.92 * image, 1.055 * np.power(np.clip(image, 0, 1), 1 / 2.4) - 0.055)
         pixels, fmt = np.ascontiguousarray(np.round(np.clip(enc, 0, 1) * 255), np.uint8), "uint8"
     h, w = image.shape
+    # (H, W, 1): OpenImageIO 3 misreads a 2-D array's strides and writes garbage.
+    encode(path, ext, pixels.reshape(h, w, 1), fmt)
+
+
+def encode(path: str | Path, ext: str, pixels: np.ndarray, fmt: str, attributes: dict | None = None,
+           check=None) -> None:
+    """Encode (H, W, C) ``pixels`` of OpenImageIO type ``fmt`` as an ``ext`` image with string
+    ``attributes`` into a scratch file, check that it reads back at its size (and passes
+    ``check(scratch path)``, if given), then copy the bytes to ``path`` flushed and fsynced:
+    OpenImageIO does not report every failed write (a full disk passes silently), and an OSError
+    here names the file."""
+    h, w, channels = pixels.shape
+    spec = oiio.ImageSpec(w, h, channels, fmt)
+    for key, value in (attributes or {}).items():
+        spec.attribute(key, value)
     with tempfile.TemporaryDirectory(prefix="rtecl-image-") as scratch:
         tmp = str(Path(scratch) / f"image{ext}")
         out = oiio.ImageOutput.create(tmp)
         if out is None:
             raise InputError(f"{path}: cannot create image writer: {oiio.geterror()}")
         try:
-            # (H, W, 1): OpenImageIO 3 misreads a 2-D array's strides and writes garbage.
-            if not out.open(tmp, oiio.ImageSpec(w, h, 1, fmt)) or not out.write_image(pixels.reshape(h, w, 1)):
+            if not out.open(tmp, spec) or not out.write_image(pixels):
                 raise InputError(f"{path}: cannot write image: {out.geterror()}")
         finally:
             out.close()
         if read_image(tmp).shape != (h, w):
             raise InputError(f"{path}: the encoded image did not read back as {w}x{h}")
+        if check is not None:
+            check(tmp)
         data = Path(tmp).read_bytes()
     with open(path, "wb") as f:
         f.write(data)

@@ -74,6 +74,11 @@ EQUIVALENT = {
         "default), the per-ray costs of heat maps (kernels/engine_costs.h, compiled out unless asked) and "
         "the simulate command moved into rtecl.cli_simulate: every counter, cycle, channel's bytes, "
         "latency histogram and pixel of the 72-run dump identical"),
+    "0.1.0+04fc9a0340d5": (
+        "0.1.0+eb4d24266476", "d10c372",
+        "issue 15/16 review mend: a sampled frame's replicates estimate each frame once and reuse the first "
+        "replicate's shader, and a lit diffuse frame keeps no escape counts: every counter, cycle, channel's "
+        "bytes, latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+724bbf9e33f2": (
         "0.1.0+eb4d24266476", "d10c372",
         "issue 15/16 item 2: next-event rays to emitters in the diffuse workload (the room's lamps emit: "

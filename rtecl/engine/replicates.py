@@ -26,18 +26,17 @@ def _replicates_opencl(image, rt, plans, make_shader, batch, progress, ahead):
     from rtecl.engine.bands import host_threads
     from rtecl.engine.engine import Engine
 
-    first = Engine(image, rt.with_own_queue(), plans[0][2])
+    first, first_shader = Engine(image, rt.with_own_queue(), plans[0][2]), make_shader(plans[0][3])
 
     def one(k, bar):
         pixels, _, cfg, ao = plans[k]
         # Replicates share the first's treelets (only the queue's capacity may differ).
         engine = first if k == 0 else Engine(first.image, rt.with_own_queue(), cfg, treelets=first.treelets)
-        shader = make_shader(ao)
+        shader = first_shader if k == 0 else make_shader(ao)
         return run_frame(engine, shader, batch, bar, ahead, pixels=pixels), engine.counted_sizes(), shader
 
-    probe = make_shader(plans[0][3])
-    total = sum(most_rays(probe, len(p)) for p, _, _, _ in plans)
-    with tqdm(total=total, desc=f"simulate {probe.name}, {len(plans)} frames", unit="ray",
+    total = sum(most_rays(first_shader, len(p)) for p, _, _, _ in plans)
+    with tqdm(total=total, desc=f"simulate {first_shader.name}, {len(plans)} frames", unit="ray",
               file=sys.stderr, disable=not progress, leave=False) as bar, \
             concurrent.futures.ThreadPoolExecutor(host_threads(rt, len(plans)), thread_name_prefix="rtecl-sample") as pool:
         runs = [pool.submit(one, k, bar if progress else False) for k in range(len(plans))]
@@ -100,11 +99,12 @@ def run_replicates(scene, image, rt, camera, ao, config, shader_name, make_shade
         runs, treelets, device, provenance = _replicates_opencl(image, rt, plans, make_shader, batch, progress,
                                                                shading == "ahead")
     host_s = time.perf_counter() - began
-    records = [make_record(scene, image, camera, p_ao, cfg, shader_name, estimated(frame, share), sizes, device,
-                           provenance, treelets)
-               for (frame, sizes, _), (_, share, cfg, p_ao) in zip(runs, plans)]
-    for rec, (frame, _, _), (_, share, _, _) in zip(records, runs, plans):
-        rec["counters"] = estimated(frame, share).counters
+    records = []
+    for (frame, sizes, _), (_, share, cfg, p_ao) in zip(runs, plans):
+        guess = estimated(frame, share)
+        records.append(make_record(scene, image, camera, p_ao, cfg, shader_name, guess, sizes, device, provenance,
+                                   treelets))
+        records[-1]["counters"] = guess.counters
     rec = mean_of(records)
     rec["counters"] = {k: int(round(v)) for k, v in rec["counters"].items()}
     shader = runs[0][2]
