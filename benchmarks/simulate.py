@@ -3,7 +3,7 @@ each accounting of memory traffic, the treelet partitions, the input queue's cap
 simulator's own speed.
 
     python benchmarks/simulate.py [--scenes conference,room] [--width 512] [--spp 16] [--json F]
-    python benchmarks/simulate.py --speed [--repeat 3] [--study-time]
+    python benchmarks/simulate.py --speed [--repeat 3] [--study-time] [--bands] [--traversal-spp N]
     python benchmarks/simulate.py --fidelity [--preset seed2010] [--out DIR] [--jobs 2]
 
 For each scene (default: conference from RTECL_SCENES when present, and the built-in default):
@@ -14,12 +14,7 @@ treelets against without (limit 2x). For the first scene: latency and rays in fl
 input queue's capacity for both shaders, and a check that launches of 20,000 cycles change no
 counter.
 
-``--speed``: the simulator's own speed (issue 8's gates), medians of ``--repeat`` runs: simulated
-rays per host second for every shader x L2 x treelets configuration and for 8 units, per scene,
-a column per CPU runtime that builds (the default device's first; ``--device`` times one);
-then, per scene, tail L2 in 2 and 4 bands on the host's cores (``--parts``, approximate): the
-host time saved and how far each figure moved; with ``--study-time``, the wall time of the
-whole default ``rtecl reproduce`` on this machine.
+``--speed``: the simulator's own speed against issue 16/16's gates and goals (benchmarks/speed.py).
 
 ``--fidelity`` (issue 13/16): the design study's eight B-KD runs of Conference under the defaults
 and under ``--preset``, as campaigns in ``--out`` (resumable, ``--jobs`` at once); every published
@@ -47,7 +42,6 @@ from rtecl.device import runtime
 from rtecl.engine import EngineConfig, simulate
 from rtecl.engine import launches as M
 from rtecl.engine.frame import machine_counters
-from rtecl.engine.limits import host_cores
 from rtecl.host.ao import AOParams
 from rtecl.study.published import CONFERENCE
 
@@ -117,116 +111,6 @@ def launch_check(sc, img, rt, cam, ao, by):
               + ("every machine counter equal" if not diff else f"counters differ: {', '.join(diff)}"))
 
 
-#: Issue 8's gates: simulated rays per host second for Conference tail L2 on without treelets,
-#: the fraction of it with treelets, and the default study's wall time.
-SPEED_GATE, TREELET_FRACTION, STUDY_GATE_S = 700_000, 0.7, 8 * 60
-
-
-def speed(names, rts, width, spp, repeat, study_time):
-    """Simulated rays per host second, medians of ``repeat`` runs, per scene and configuration,
-    a column per runtime (the runs of one configuration alternate between runtimes, so a slow
-    spell of the machine hits them alike); then the split runs and the gates on the first."""
-    import statistics
-    import subprocess
-    import sys
-    import tempfile
-
-    from rtecl.opencl.probe import runtime_label
-
-    configs = [(sh, l2, tl, 1) for tl in (False, True) for sh in ("tail", "continuation") for l2 in (False, True)]
-    configs += [("tail", True, False, 8), ("tail", True, True, 8)]
-    ao = AOParams(spp=spp)
-    heads = [runtime_label(rt.device)[:22] for rt in rts]
-    for name in names:
-        sc = load_scene(name)
-        cam = dataclasses.replace(camera_for(sc), width=width, height=width)
-        img = build(sc, "bkd", progress=True)
-        print(f"\n{sc.name}: {sc.triangle_count:,} triangles, {width}x{width}x{spp}, B-KD tree; simulated rays per "
-              f"host second (host s), median of {repeat}, on " + "; ".join(rt.label for rt in rts))
-        print(f"{'shader':13} {'L2':>3} {'treelets':>8} {'units':>5} " + " ".join(f"{h:>24}" for h in heads)
-              + ("  ratio" if len(rts) > 1 else ""))
-        exact = {}  # the first runtime's runs of each configuration
-        for shader, l2, tl, units in configs:
-            cfg = EngineConfig(l2=l2, treelets=tl, units=units)
-            for rt in rts:
-                simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfg,
-                         shader=shader)  # compile and warm up: not timed
-            runs = [[] for _ in rts]
-            for _ in range(repeat):
-                for i, rt in enumerate(rts):
-                    runs[i].append(simulate(sc, img, rt, cam, ao, cfg, shader=shader).record)
-            exact[(shader, l2, tl, units)] = runs[0]
-            sp = [statistics.median(r["sim_rays_per_host_s"] for r in rs) for rs in runs]
-            cells = [f"{v:,.0f} ({statistics.median(r['host_s'] for r in rs):.2f})" for v, rs in zip(sp, runs)]
-            print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if tl else 'off':>8} {units:>5} "
-                  + " ".join(f"{c:>24}" for c in cells) + (f"  {sp[1] / sp[0]:.2f}x" if len(rts) > 1 else ""),
-                  flush=True)
-        speeds = {k: statistics.median(r["sim_rays_per_host_s"] for r in runs) for k, runs in exact.items()}
-        base, with_tl = speeds[("tail", True, False, 1)], speeds[("tail", True, True, 1)]
-        print(f"{sc.name} on {rts[0].label}: tail L2 on {base:,.0f} rays/host s (gate {SPEED_GATE:,}: "
-              f"{'meets' if base >= SPEED_GATE else 'falls short'}); with treelets {with_tl / base:.2f}x of it "
-              f"(gate {TREELET_FRACTION}x: {'meets' if with_tl >= TREELET_FRACTION * base else 'falls short'}); "
-              f"8 units {speeds[('tail', True, False, 8)] / base:.2f}x")
-        split_check(sc, img, rts[0], cam, ao, repeat, exact)
-    if study_time:
-        with tempfile.TemporaryDirectory() as out:
-            t = time.perf_counter()
-            done = subprocess.run([sys.executable, "-m", "rtecl.cli", "reproduce", "--out", out],
-                                  capture_output=True, text=True)
-            wall = time.perf_counter() - t
-        print(f"\nrtecl reproduce (the default study, --jobs {os.cpu_count()}): {wall / 60:.1f} min wall "
-              f"(gate {STUDY_GATE_S / 60:.0f} min: {'meets' if wall <= STUDY_GATE_S else 'falls short'}); "
-              f"exit {done.returncode}" + ("" if done.returncode == 0 else f": {done.stderr.strip().splitlines()[-1]}"))
-
-
-#: Bands of the split runs (rtecl.engine.bands) and the figures compared with the exact run's:
-#: hit rates in points, the rest in per cent.
-SPLIT_PARTS = (2, 4)
-SPLIT_POINTS = ("l1_hit_nodes", "l1_hit_vertices", "l2_hit_nodes", "l2_hit_vertices")
-SPLIT_PERCENT = ("cycles", "fill_bytes", "latency_cycles", "mem_latency_mean")
-
-
-def split_check(sc, img, rt, cam, ao, repeat, exact):
-    """One frame in bands on the host's cores (``--parts``) against the exact runs just made
-    (``exact`` by configuration): the median host time of each and their ratio, and how far
-    each figure moved."""
-    import statistics
-
-    print(f"\n{sc.name}: one frame in bands on {host_cores()} cores (--parts, approximate) against the exact "
-          f"model above; host s medians of {repeat}, figure differences (hit rates in points, the rest in %)")
-    print(f"{'shader':6} {'treelets':>8} {'parts':>5} {'host s':>7} {'speedup':>7} {'bands host s':>20}  "
-          + " ".join(f"{k:>16}" for k in SPLIT_POINTS + SPLIT_PERCENT))
-    for tl in (False, True):
-        ref = exact[("tail", True, tl, 1)]
-        ref_s = statistics.median(r["host_s"] for r in ref)
-        for parts in SPLIT_PARTS:
-            runs = [simulate(sc, img, rt, cam, ao, EngineConfig(l2=True, treelets=tl), parts=parts).record
-                    for _ in range(repeat)]
-            host_s = statistics.median(r["host_s"] for r in runs)
-            # The bands of the median run: how evenly the work was cut.
-            bands = "/".join(f"{p['host_s']:.1f}" for p in sorted(runs, key=lambda r: r["host_s"])[len(runs) // 2]["approximate"]["bands"])
-            a, e = runs[0], ref[0]
-            diffs = [f"{a[k] - e[k]:+.2f}pt" for k in SPLIT_POINTS]
-            diffs += [f"{(a[k] / e[k] - 1) * 100:+.1f}%" if e[k] else "-" for k in SPLIT_PERCENT]
-            print(f"{'tail':6} {'on' if tl else 'off':>8} {parts:>5} {host_s:>7.2f} {ref_s / host_s:>6.2f}x {bands:>20}  "
-                  + " ".join(f"{d:>16}" for d in diffs), flush=True)
-
-
-def speed_runtimes(spec):
-    """``--speed``'s runtimes: the one named, else the default device first and then every other
-    CPU runtime that builds (the others printed with their reason)."""
-    import pyopencl as cl
-
-    from rtecl.device import all_devices, usable
-
-    first = runtime(spec)
-    if spec is not None:
-        return [first]
-    devs = all_devices()
-    return [first] + [runtime(str(i)) for i in usable(report=print)
-                      if devs[i].int_ptr != first.device.int_ptr and devs[i].type & cl.device_type.CPU]
-
-
 HELD_OUT = ("sponza", "sibenik", "foliage")
 
 
@@ -290,9 +174,14 @@ def main():
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--device", default=None)
     ap.add_argument("--json", default=None, help="write every record to this JSON file")
-    ap.add_argument("--speed", action="store_true", help="only the simulator's speed (issue 8's gates)")
+    ap.add_argument("--speed", action="store_true",
+                    help="only the simulator's speed against issue 16/16's gates (benchmarks/speed.py)")
     ap.add_argument("--repeat", type=int, default=3, help="--speed: runs per configuration (the median)")
     ap.add_argument("--study-time", action="store_true", help="--speed: also time the whole default study")
+    ap.add_argument("--study-out", default=None, help="--speed --study-time: keep each runtime's records here")
+    ap.add_argument("--bands", action="store_true", help="--speed: also the frame in bands (--parts)")
+    ap.add_argument("--traversal-spp", type=int, default=4,
+                    help="--speed: AO rays per pixel of the traversal figures (0: none)")
     ap.add_argument("--fidelity", action="store_true", help="issue 13/16's validation of a preset")
     ap.add_argument("--preset", default="seed2010", help="--fidelity: the preset validated")
     ap.add_argument("--out", default="fidelity", help="--fidelity: folder of the campaigns (resumable)")
@@ -304,7 +193,10 @@ def main():
     names = args.scenes.split(",") if args.scenes else (
         (["conference"] if find_scene_file("conference") else []) + ["room"])
     if args.speed:
-        speed(names, speed_runtimes(args.device), args.width, args.spp, args.repeat, args.study_time)
+        from speed import speed, speed_runtimes
+
+        speed(names, speed_runtimes(args.device), args.width, args.spp, args.repeat, args.study_time,
+              args.bands, args.traversal_spp, args.study_out)
         return
     rt = runtime(args.device)
     ao = AOParams(spp=args.spp)

@@ -72,6 +72,46 @@ def devices(specs):
     return [runtime(d) for d in specs] if specs else [runtime(str(i)) for i in usable(report=print)]
 
 
+def measure(scene, rts, spp=4, repeat=5, accels=None, vertex_layout="copies", hint=None):
+    """Cold build seconds per structure, then Mrays/s of primary and AO rays per structure on each
+    runtime and for Embree on the same rays: (builds {accel: BuildStats}, rows of (kind, accel,
+    rays, [(Mrays/s, busy) per runtime], Embree Mrays/s))."""
+    cam = camera_for(scene)
+    primary = cam.rays()
+    images = {}
+    params = BuildParams(vertex_layout=vertex_layout)
+    with tempfile.TemporaryDirectory() as tmp:
+        for accel in accels or STRUCTURES:
+            images[accel] = build(scene, accel, params, cache_dir=tmp)
+
+    tracers = {(a, i): Tracer(img, rt, vec_type_hint=hint) for a, img in images.items() for i, rt in enumerate(rts)}
+    ref = next(iter(tracers.values())).trace(primary)
+    ao, _ = ao_rays(scene, primary, ref.t, ref.prim, np.arange(len(primary)), AOParams(spp=spp))
+    es = embree_scene(scene)
+    rows = []
+    for kind, rays, any_hit in (("primary", primary, False), ("AO", ao, True)):
+        for tracer in tracers.values():
+            tracer.trace(rays[:4096], any_hit=any_hit)  # compile and first touch
+        embree, wall, busy = [], {k: [] for k in tracers}, {k: [] for k in tracers}
+        for _ in range(repeat):  # interleaved: a slow spell hits every contender
+            embree.append(embree_time(es, rays, any_hit))
+            for k, tracer in tracers.items():
+                w, b = rtecl_time(tracer, rays, any_hit)
+                wall[k].append(w)
+                busy[k].append(b)
+        e = len(rays) / statistics.median(embree) / 1e6
+        for a in images:
+            speeds = [(len(rays) / statistics.median(wall[(a, i)]) / 1e6, statistics.median(busy[(a, i)]))
+                      for i in range(len(rts))]
+            rows.append((kind, a, len(rays), speeds, e))
+    return {a: img.stats for a, img in images.items()}, rows
+
+
+def best_ao(rows, i):
+    """The AO row whose structure is fastest on runtime ``i``."""
+    return max((r for r in rows if r[0] == "AO"), key=lambda r: r[3][i][0])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scene", nargs="?", default=None)
@@ -90,40 +130,12 @@ def main():
     scene = load_scene(name)
     rts = devices(args.device)
     cam = camera_for(scene)
-    primary = cam.rays()
     print(f"scene {scene.name}: {scene.triangle_count:,} triangles ({scene.dropped_degenerate:,} degenerate dropped), "
           f"{cam.width}x{cam.height}; devices: " + "; ".join(f"{runtime_label(rt.device)} ({rt.label})" for rt in rts))
-
-    images = {}
-    params = BuildParams(vertex_layout=args.vertex_layout)
-    with tempfile.TemporaryDirectory() as tmp:
-        for accel in args.accel or STRUCTURES:
-            img = build(scene, accel, params, cache_dir=tmp)
-            images[accel] = img
-            s = img.stats
-            print(f"build {accel:5}: {s.build_s:6.2f} s  {s.nodes:,} nodes, depth {s.max_depth}, "
-                  f"{s.bytes / 2**20:.1f} MiB, SAH {s.sah_cost:.1f}")
-
-    tracers = {(a, i): Tracer(img, rt, vec_type_hint=hint) for a, img in images.items() for i, rt in enumerate(rts)}
-    ref = next(iter(tracers.values())).trace(primary)
-    ao, _ = ao_rays(scene, primary, ref.t, ref.prim, np.arange(len(primary)), AOParams(spp=args.spp))
-    es = embree_scene(scene)
-    rows = []
-    for kind, rays, any_hit in (("primary", primary, False), ("AO", ao, True)):
-        for tracer in tracers.values():
-            tracer.trace(rays[:4096], any_hit=any_hit)  # compile and first touch
-        embree, wall, busy = [], {k: [] for k in tracers}, {k: [] for k in tracers}
-        for _ in range(args.repeat):  # interleaved: a slow spell hits every contender
-            embree.append(embree_time(es, rays, any_hit))
-            for k, tracer in tracers.items():
-                w, b = rtecl_time(tracer, rays, any_hit)
-                wall[k].append(w)
-                busy[k].append(b)
-        e = len(rays) / statistics.median(embree) / 1e6
-        for a in images:
-            speeds = [(len(rays) / statistics.median(wall[(a, i)]) / 1e6, statistics.median(busy[(a, i)]))
-                      for i in range(len(rts))]
-            rows.append((kind, a, len(rays), speeds, e))
+    builds, rows = measure(scene, rts, args.spp, args.repeat, args.accel, args.vertex_layout, hint)
+    for accel, s in builds.items():
+        print(f"build {accel:5}: {s.build_s:6.2f} s  {s.nodes:,} nodes, depth {s.max_depth}, "
+              f"{s.bytes / 2**20:.1f} MiB, SAH {s.sah_cost:.1f}")
     heads = [runtime_label(rt.device)[:22] for rt in rts]
     print(f"\nMrays/s (ratio to embree, compute units busy), medians of {args.repeat}")
     print(f"{'rays':8} {'accel':6} {'count':>10} " + " ".join(f"{h:>24}" for h in heads) + f" {'embree':>7}")
@@ -131,7 +143,7 @@ def main():
         cells = [f"{m:6.2f} ({m / e:4.2f}x, {b:4.2f})" for m, b in speeds]
         print(f"{kind:8} {accel:6} {n:>10,} " + " ".join(f"{c:>24}" for c in cells) + f" {e:>7.2f}")
     for i, rt in enumerate(rts):
-        best = max((r for r in rows if r[0] == "AO"), key=lambda r: r[3][i][0])
+        best = best_ao(rows, i)
         m, b = best[3][i]
         print(f"best AO structure on {runtime_label(rt.device)}: {best[1]}, {m:.2f} Mrays/s = {m / best[4]:.2f}x embree "
               f"(gate >= 1.0x, goal 1.5x; embree on one thread, rtecl on {rt.device.max_compute_units} compute "

@@ -75,6 +75,26 @@ ALWAYS_INLINE uint unit_cycle(const Machine *machine, const Unit *unit, __local 
     return 0u;
 }
 
+/* The first cycle at which any of a unit's parts can act (next_events). */
+ALWAYS_INLINE ulong wake_of(const NextEvents *e) { return MIN(MIN(e->trav, e->geom), MIN(e->done, e->io)); }
+
+/* Cycles [from, until) in which a unit's traversal or geometry unit issues nothing, by cause:
+ * one of the threads that go on in it waiting for memory first, else idle threads that find no
+ * ray, else other (pipeline latency, the other unit). The cause holds from `from` on: it changes
+ * only when the unit acts or, for a unit with idle threads, when the queues empty or fill, and
+ * each of those first accounts the cycles before it. */
+ALWAYS_INLINE void account_idle(const Unit *unit, const Waiting *w, ulong from, ulong until, int queue_empty)
+{
+    UnitState *regs = unit->regs;
+    const uint other = (w->n_idle && queue_empty) ? 1u : 2u;
+    const ulong trav_idle = until > MAX(from, regs->trav_free) ? until - MAX(from, regs->trav_free) : 0;
+    const ulong geom_idle = until > MAX(from, regs->geom_free) ? until - MAX(from, regs->geom_free) : 0;
+    unit->counters[C_TRAV_IDLE_MEM + (w->n_mem[WAIT_TRAV] ? 0u : other)] += trav_idle;
+    unit->counters[C_GEOM_IDLE_MEM + (w->n_mem[WAIT_GEOM] ? 0u : other)] += geom_idle;
+    regs->trav_free = MAX(regs->trav_free, until);
+    regs->geom_free = MAX(regs->geom_free, until);
+}
+
 __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global ulong *ring_loaded_at, __global Result *results,
                          __global EngineThread *threads, __global StackEntry *stacks,
@@ -125,18 +145,25 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
 #if TREELETS
     treelet_queue_changed(machine, state, 0u);
 #endif
+    /* Each unit's next events and the cycle from which its idle cycles are still to be
+     * accounted. A cycle costs only the units that act in it: another unit's events change only
+     * with its own actions, but for its IO unit's, which the queues' emptying or filling moves. */
     NextEvents events[UNITS];
+    ulong since[UNITS];
+    int queue_empty = no_rays(machine, state);
+    for (uint u = 0; u < UNITS; ++u) {
+        events[u] = next_events(waiting + u, units[u].regs, now, queue_empty);
+        since[u] = now;
+    }
     /* A launch that stopped in unit u resumes there: the units before it have run that cycle,
      * as they would have had the launch gone on. */
     const ulong resumed_at = now;
     uint resume = state->resume_unit;
     for (;;) {
-        const int queue_empty = no_rays(machine, state);
         ulong next = NEVER;
         int any_idle = 0;
         for (uint u = 0; u < UNITS; ++u) {
-            events[u] = next_events(waiting + u, units[u].regs, now, queue_empty);
-            next = MIN(next, MIN(MIN(events[u].trav, events[u].geom), MIN(events[u].done, events[u].io)));
+            next = MIN(next, wake_of(events + u));
             any_idle |= waiting[u].n_idle != 0;
         }
         if (host_store_due(state)) {  /* the host had not stored for the last results yet */
@@ -155,29 +182,40 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
             }
         }
         if (next == NEVER) { stop = ENGINE_STOP_IDLE; break; }
-        const ulong until = MIN(next, max_cycle);
-        /* Cycles [now, until) in which a unit's traversal or geometry unit issues nothing, by
-         * cause: one of the threads that go on in it waiting for memory first, else idle
-         * threads that find no ray, else other (pipeline latency, the other unit). */
-        for (uint u = 0; u < UNITS; ++u) {
-            UnitState *regs = units[u].regs;
-            const uint other = (waiting[u].n_idle && queue_empty) ? 1u : 2u;
-            const ulong trav_idle = until > MAX(now, regs->trav_free) ? until - MAX(now, regs->trav_free) : 0;
-            const ulong geom_idle = until > MAX(now, regs->geom_free) ? until - MAX(now, regs->geom_free) : 0;
-            units[u].counters[C_TRAV_IDLE_MEM + (waiting[u].n_mem[WAIT_TRAV] ? 0u : other)] += trav_idle;
-            units[u].counters[C_GEOM_IDLE_MEM + (waiting[u].n_mem[WAIT_GEOM] ? 0u : other)] += geom_idle;
-            regs->trav_free = MAX(regs->trav_free, until);
-            regs->geom_free = MAX(regs->geom_free, until);
-        }
-        now = until;
+        now = MIN(next, max_cycle);
         if (now != resumed_at) resume = state->resume_phase = 0u;
         if (next >= max_cycle) { stop = ENGINE_STOP_LAUNCH; break; }
+        /* The units act in order. One acts where an event of its own is due, where it resumes a
+         * cycle, or where its idle threads could load rays the shader is still to store (the
+         * launch stops for them there). */
         uint u = resume;
         resume = 0u;
-        for (; u < UNITS && !stop; ++u)
-            stop = unit_cycle(machine, units + u, state, waiting + u, events + u, now);
-        if (stop) { resume = u - 1u; break; }
+        for (; u < UNITS; ++u) {
+            Waiting *w = waiting + u;
+            UnitState *regs = units[u].regs;
+            if (wake_of(events + u) > now && !state->resume_phase) {
+                if (!(w->n_idle && regs->io_free <= now)) continue;
+                const Unseen unseen = input_queue_unseen(state);
+                if (!(unseen.coming || unseen.maybe)) continue;
+            }
+            account_idle(units + u, w, since[u], now, queue_empty);
+            since[u] = now;
+            stop = unit_cycle(machine, units + u, state, w, events + u, now);
+            const int empty = no_rays(machine, state);
+            if (empty != queue_empty)  /* the other units' idle threads now find rays, or none */
+                for (uint v = 0; v < UNITS; ++v) {
+                    if (v == u || !waiting[v].n_idle) continue;
+                    account_idle(units + v, waiting + v, since[v], now, queue_empty);
+                    since[v] = now;
+                    events[v].io = empty ? NEVER : MAX(now, units[v].regs->io_free);
+                }
+            queue_empty = empty;
+            events[u] = next_events(w, regs, now, queue_empty);
+            if (stop) break;
+        }
+        if (stop) { resume = u; break; }
     }
+    for (uint u = 0; u < UNITS; ++u) account_idle(units + u, waiting + u, since[u], now, queue_empty);
     state->resume_unit = resume;
     state->now = now;
     state->stop = stop;

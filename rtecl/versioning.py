@@ -63,6 +63,12 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+060e12444dd1": (
+        "0.1.0+eb4d24266476", "d10c372",
+        "issue 16/16 item 1: the engine's event loop runs only the units whose events are due and "
+        "accounts each unit's idle cycles when it acts (kernels/engine.cl): every counter, cycle, "
+        "channel's bytes, latency histogram and pixel of the 72-run dump identical, and the reference "
+        "matrix's ten multi-unit configurations without a difference"),
     "0.1.0+a84b22df2c3c": (
         "0.1.0+7b31139e6d82", "130897a",
         "issues 10/16 (device choice, provenance, errors) and 11/16 (the house: modules moved and "
