@@ -7,8 +7,9 @@ them alike). Run through ``benchmarks/simulate.py --speed``:
 
 Per scene (512x512x16, B-KD tree): simulated rays per host second, medians of ``--repeat``, for
 tail and continuation x L2 off/on x treelets off/on x 1 and 8 units; each 8-unit row's ratio to
-the same row with one unit, each one-unit treelet row's to the same row without. Then the gates on the first scene (tail,
-L2 on, one unit: the faster runtime against 1 M, the other against 0.8 M). With
+the same row with one unit, each one-unit treelet row's to the same row without. Then the gates
+on the first scene (tail, L2 on, one unit: the faster runtime against 1 M, the other against
+0.8 M). With
 ``--traversal-spp N`` (default 4; 0 skips): each structure's cold build seconds and the
 functional kernels' Mrays/s on the first scene's primary and AO rays against Embree in the same
 run (benchmarks/traversal.py). With ``--study-time``: the default ``rtecl reproduce``'s wall
@@ -58,7 +59,7 @@ def speed(names, rts, width, spp, repeat, study_time, bands=False, traversal_spp
     from rtecl.opencl.probe import runtime_label
 
     heads = [runtime_label(rt.device)[:22] for _, rt in rts]
-    first = {}
+    first = None  # the first scene and its speeds: the gates' and the traversal's
     for name in names:
         sc = load_scene(name)
         cam = dataclasses.replace(camera_for(sc), width=width, height=width)
@@ -90,14 +91,13 @@ def speed(names, rts, width, spp, repeat, study_time, bands=False, traversal_spp
                              f"{ratio:>5}")
             print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if tl else 'off':>8} {units:>5} "
                   + " ".join(f"{c:>30}" for c in cells), flush=True)
-        first.setdefault("speeds", speeds)
-        first.setdefault("scene", sc.name)
+        first = first or (sc, speeds)
         if bands:
             split_check(sc, img, rts[0][1], cam, AOParams(spp=spp), repeat, exact)
-    speeds, scene = first["speeds"], first["scene"]
+    scene, speeds = first
     base = ("tail", True, False, 1)
     order = sorted(range(len(rts)), key=lambda i: -speeds[base][i])
-    print(f"\ngates on {scene} (tail, L2 on, B-KD tree):")
+    print(f"\ngates on {scene.name} (tail, L2 on, B-KD tree):")
     for rank, i in enumerate(order):
         gate = RAYS_GATE if rank == 0 else RAYS_GATE_OTHER
         v = speeds[base][i]
@@ -109,7 +109,7 @@ def speed(names, rts, width, spp, repeat, study_time, bands=False, traversal_spp
               f"{min(u):.2f}-{max(u):.2f}x of one unit's over the 8 configurations, worst "
               f"{verdict(min(u), UNITS_GATE)} ({UNITS_GATE}x)")
     if traversal_spp:
-        traversal(load_scene(names[0]), [rt for _, rt in rts], heads, traversal_spp, repeat)
+        traversal(scene, [rt for _, rt in rts], heads, traversal_spp, repeat)
     if study_time:
         for spec, rt in rts:
             out = study_out and os.path.join(study_out, spec)

@@ -21,7 +21,7 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
 #pragma unroll
         for (int a = 0; a < 3; ++a) {
             const float4 o = (float4)(p[i].org[a]), id = (float4)(p[i].invd[a]);
-            const float4 t0 = fma(lo[a] - o, id, (float4)(0.0f)), t1 = fma(hi[a] - o, id, (float4)(0.0f));  /* SLAB_T */
+            const float4 t0 = SLAB_T(lo[a], o, id, (float4)(0.0f)), t1 = SLAB_T(hi[a], o, id, (float4)(0.0f));
             tn = MAX(tn, MIN(t0, t1));
             tf = MIN(tf, MAX(t0, t1));
         }

@@ -34,7 +34,7 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
             const float8 lo = org + convert_float8(*(__global const uchar8 *)n->qlo[a]) * step;
             const float8 hi = org + convert_float8(*(__global const uchar8 *)n->qhi[a]) * step;
             const float8 o = (float8)(p[i].org[a]), id = (float8)(p[i].invd[a]);
-            const float8 t0 = fma(lo - o, id, (float8)(0.0f)), t1 = fma(hi - o, id, (float8)(0.0f));  /* SLAB_T */
+            const float8 t0 = SLAB_T(lo, o, id, (float8)(0.0f)), t1 = SLAB_T(hi, o, id, (float8)(0.0f));
             tn = MAX(tn, MIN(t0, t1));
             tf = MIN(tf, MAX(t0, t1));
         }

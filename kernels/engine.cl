@@ -19,6 +19,12 @@
 /* The cycles at which each of a unit's parts can act next. */
 typedef struct { ulong trav, geom, done, io; } NextEvents;
 
+/* The IO unit's: it loads for idle threads while the queues hold rays. */
+ALWAYS_INLINE ulong io_event(const Waiting *w, const UnitState *regs, ulong now, int queue_empty)
+{
+    return (w->n_idle && !queue_empty) ? MAX(now, regs->io_free) : NEVER;
+}
+
 ALWAYS_INLINE NextEvents next_events(const Waiting *w, const UnitState *regs, ulong now, int queue_empty)
 {
     NextEvents e;
@@ -26,7 +32,7 @@ ALWAYS_INLINE NextEvents next_events(const Waiting *w, const UnitState *regs, ul
     e.trav = t_trav == NEVER ? NEVER : MAX(t_trav, regs->trav_free);
     e.geom = t_geom == NEVER ? NEVER : MAX(t_geom, regs->geom_free);
     e.done = tree_next(w->tree[WAIT_DONE]);
-    e.io = (w->n_idle && !queue_empty) ? MAX(now, regs->io_free) : NEVER;
+    e.io = io_event(w, regs, now, queue_empty);
     return e;
 }
 
@@ -207,7 +213,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                     if (v == u || !waiting[v].n_idle) continue;
                     account_idle(units + v, waiting + v, since[v], now, queue_empty);
                     since[v] = now;
-                    events[v].io = empty ? NEVER : MAX(now, units[v].regs->io_free);
+                    events[v].io = io_event(waiting + v, units[v].regs, now, empty);
                 }
             queue_empty = empty;
             events[u] = next_events(w, regs, now, queue_empty);

@@ -78,13 +78,13 @@ ALWAYS_INLINE float8 grow_far8(float8 t) { return t * SLAB_FAR_GROW; }
  * a lane from 3 triangle tests that PoCL and the reference model make (the leaves-of-8 reference
  * case; CHANGELOG). No compiler distributes a fused multiply-add, and x * y + 0 rounds as x * y
  * (a -0 comes out +0, which no comparison tells apart). */
-#define SLAB_T(b, o, invd) fma((b) - (o), (invd), 0.0f)
+#define SLAB_T(b, o, invd, zero) fma((b) - (o), (invd), (zero))  /* zero: 0 of the operands' type */
 
 /* Clip [*near, *far] by the slab [lo, hi] along axis a. */
 ALWAYS_INLINE void slab_clip(RAY_PRE_SPACE const RayPre *p, int a, float lo, float hi, float *near, float *far)
 {
-    float t0 = SLAB_T(lo, p->org[a], p->invd[a]);
-    float t1 = SLAB_T(hi, p->org[a], p->invd[a]);
+    float t0 = SLAB_T(lo, p->org[a], p->invd[a], 0.0f);
+    float t1 = SLAB_T(hi, p->org[a], p->invd[a], 0.0f);
     float tn = MIN(t0, t1), tf = grow_far(MAX(t0, t1));
     *near = MAX(*near, tn);
     *far = MIN(*far, tf);

@@ -63,6 +63,11 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+698cf4ac7484": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "review mend of 16/16: the slab distance's fused multiply-add named once (kernels/ray.h SLAB_T, "
+        "also in bvh4.h and cwbvh.h) and the IO unit's next event in one place (engine.cl io_event): "
+        "every counter, cycle, channel's bytes, latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+060e12444dd1": (
         "0.1.0+eb4d24266476", "d10c372",
         "issue 16/16 item 1: the engine's event loop runs only the units whose events are due and "
