@@ -151,14 +151,17 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
 #if TREELETS
     treelet_queue_changed(machine, state, 0u);
 #endif
-    /* Each unit's next events and the cycle from which its idle cycles are still to be
-     * accounted. A cycle costs only the units that act in it: another unit's events change only
-     * with its own actions, but for its IO unit's, which the queues' emptying or filling moves. */
+    /* Each unit's next events, the first of them (its wake: the loop's scan over the units reads
+     * one word a unit, where taking the least of four cost 8 units a fifth of the kernel's extra
+     * instructions over one) and the cycle from which its idle cycles are still to be accounted.
+     * A cycle costs only the units that act in it: another unit's events change only with its
+     * own actions, but for its IO unit's, which the queues' emptying or filling moves. */
     NextEvents events[UNITS];
-    ulong since[UNITS];
+    ulong wake[UNITS], since[UNITS];
     int queue_empty = no_rays(machine, state);
     for (uint u = 0; u < UNITS; ++u) {
         events[u] = next_events(waiting + u, units[u].regs, now, queue_empty);
+        wake[u] = wake_of(events + u);
         since[u] = now;
     }
     /* A launch that stopped in unit u resumes there: the units before it have run that cycle,
@@ -169,7 +172,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
         ulong next = NEVER;
         int any_idle = 0;
         for (uint u = 0; u < UNITS; ++u) {
-            next = MIN(next, wake_of(events + u));
+            next = MIN(next, wake[u]);
             any_idle |= waiting[u].n_idle != 0;
         }
         if (host_store_due(state)) {  /* the host had not stored for the last results yet */
@@ -199,7 +202,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
         for (; u < UNITS; ++u) {
             Waiting *w = waiting + u;
             UnitState *regs = units[u].regs;
-            if (wake_of(events + u) > now && !state->resume_phase) {
+            if (wake[u] > now && !state->resume_phase) {
                 if (!(w->n_idle && regs->io_free <= now)) continue;
                 const Unseen unseen = input_queue_unseen(state);
                 if (!(unseen.coming || unseen.maybe)) continue;
@@ -214,9 +217,11 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                     account_idle(units + v, waiting + v, since[v], now, queue_empty);
                     since[v] = now;
                     events[v].io = io_event(waiting + v, units[v].regs, now, empty);
+                    wake[v] = wake_of(events + v);
                 }
             queue_empty = empty;
             events[u] = next_events(w, regs, now, queue_empty);
+            wake[u] = wake_of(events + u);
             if (stop) break;
         }
         if (stop) { resume = u; break; }

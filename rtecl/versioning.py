@@ -63,6 +63,12 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+2ac8a19b766d": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "issue 16/16: the event loop keeps each unit's first next event (kernels/engine.cl wake) and "
+        "the thread record's fields are in the order the passes use them, 640 B (engine_layouts.h, "
+        "records.py): every counter, cycle, channel's bytes, latency histogram and pixel of the 72-run "
+        "dump identical, and the reference matrix without a difference"),
     "0.1.0+698cf4ac7484": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "review mend of 16/16: the slab distance's fused multiply-add named once (kernels/ray.h SLAB_T, "

@@ -36,16 +36,22 @@ CACHE_EMPTY = 0xFFFFFFFF
 #: (``ray``, in world space, to store it again and to leave a bottom tree), ``inst`` its space
 #: (0 world, k + 1 inside instance k), ``slot`` its queue record in the treelet pool (0xFFFFFFFF:
 #: none), ``lane_sp`` the depth of its own stack (defer crossing). Unused lanes have near > far.
+#: The fields are in the order the passes use them, so that one touches few of the simulating
+#: CPU's 64 B lines: a traversal pass the first five (the registers, the intervals, the rays'
+#: slab terms), a geometry pass the next two; with 8 units the records outgrow its first-level
+#: cache. ``pad_end`` makes a record 10 whole lines, so that each starts a line.
 ENGINE_THREAD = record_dtype(
     [
         ("ready", U8), ("since", U8), ("state", U4), ("flags", U4), ("ref", U4), ("sp", U4),
-        ("nrays", U4), ("treelet", U4), ("pad", U4, 2),
-        ("id", U4, PACKET), ("rflags", U4, PACKET), ("spawn", U4, PACKET), ("lane_state", U4, PACKET),
-        ("slot", U4, PACKET), ("lane_sp", U4, PACKET), ("inst", U4, PACKET),
-        ("tmin", F4, PACKET), ("tmax", F4, PACKET), ("near", F4, PACKET), ("far", F4, PACKET),
-        ("best_t", F4, PACKET), ("hit", HIT, PACKET), ("pre", RAY_PRE, PACKET), ("ray", RAY, PACKET),
+        ("nrays", U4), ("treelet", U4), ("pad", U4, 2), ("inst", U4, PACKET),
+        ("near", F4, PACKET), ("far", F4, PACKET), ("best_t", F4, PACKET), ("tmax", F4, PACKET),
+        ("pre", RAY_PRE, PACKET),
+        ("tmin", F4, PACKET), ("rflags", U4, PACKET), ("lane_state", U4, PACKET), ("id", U4, PACKET),
+        ("hit", HIT, PACKET),
+        ("spawn", U4, PACKET), ("slot", U4, PACKET), ("lane_sp", U4, PACKET), ("ray", RAY, PACKET),
+        ("pad_end", U4, PACKET),
     ],
-    8 * 2 + 4 * 8 + 16 * 7 + 16 * 5 + 64 + 192 + 128,
+    8 * 2 + 4 * 8 + 16 * 7 + 16 * 5 + 64 + 192 + 128 + 16,
 )
 
 #: A ray's stack entry in its queue record (16 B; counted 12 B: a node, the ray's interval

@@ -1,0 +1,139 @@
+"""The engine kernel's line profile, counted rather than sampled: one frame simulated under
+Valgrind's cachegrind on PoCL with line tables (``-g``), its instructions (Ir) and first-level
+data-cache read misses (D1mr) per kernel source line.
+
+    python benchmarks/kernel_profile.py [SCENE] [--size 128] [--spp 16] [--units 1] [--treelets]
+                                        [--no-l2] [--shader tail|continuation] [--accel bkd]
+                                        [--top 30] [--keep FILE]
+
+Why counted: on a shared 2-core virtual machine the same frame's wall time moved up to 40%
+between runs minutes apart, more than most kernel changes move it, while the instructions a
+frame executes under Valgrind are the same every run. Why PoCL: Intel's CPU runtime gives a
+profiler no symbols for its kernels; PoCL loads its kernel as a shared object with line
+tables. PoCL runs under Valgrind even where it builds nothing natively (AMD family 26, whose
+CPU its LLVM does not know): Valgrind shows the program a virtual CPU that it does.
+
+Prints the kernel's instructions per simulated ray (compare two versions by it), its share by
+source file and its top lines. Valgrind (the Debian package ``valgrind``) must be installed.
+The frame runs about 100 times slower than natively: keep it small. PoCL inlines everything
+into the kernel, so a line's count is that line's own, wherever it was inlined; line 0 is code
+the compiler attributes to no line (register moves and spills, mostly).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+KERNEL_DIR = Path(__file__).resolve().parent.parent / "kernels"
+#: PoCL compiles the kernel from a copy of its main source in its cache, one line below the
+#: original: rtecl.device prefixes a comment naming the headers' hash.
+POCL_COPY = "/pocl/kcache/"
+
+
+def child(args) -> None:
+    """Simulate the frame (under Valgrind) and print its record's rays and cycles."""
+    import dataclasses
+
+    from rtecl.accel import build
+    from rtecl.camera import camera_for
+    from rtecl.catalog import load_scene
+    from rtecl.device import runtime
+    from rtecl.engine import EngineConfig, simulate
+    from rtecl.host.ao import AOParams
+
+    sc = load_scene(args.scene)
+    img = build(sc, args.accel)
+    cam = dataclasses.replace(camera_for(sc), width=args.size, height=args.size)
+    cfg = EngineConfig(l2=not args.no_l2, treelets=args.treelets, units=args.units)
+    rec = simulate(sc, img, runtime(args.device), cam, AOParams(spp=args.spp), cfg, shader=args.shader).record
+    print(json.dumps({"rays": rec["rays"], "cycles": rec["cycles"], "device": rec["device"]}))
+
+
+def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter]:
+    """Ir and D1mr per (kernel source file, line) of a cachegrind output file."""
+    ir, d1 = collections.Counter(), collections.Counter()
+    events, where = [], None
+    for line in path.read_text().splitlines():
+        if line.startswith("events:"):
+            events = line.split()[1:]
+        elif line.startswith("fl="):
+            name = line[3:].strip()
+            where = ("engine.cl", -1) if POCL_COPY in name else (Path(name).name, 0) if str(KERNEL_DIR) in name else None
+        elif where and line[:1].isdigit():
+            fields = line.split()
+            key = (where[0], max(int(fields[0]) + where[1], 0) if int(fields[0]) else 0)
+            counts = dict(zip(events, map(int, fields[1:])))
+            ir[key] += counts.get("Ir", 0)
+            d1[key] += counts.get("D1mr", 0)
+    return ir, d1
+
+
+def source_line(name: str, number: int) -> str:
+    path = KERNEL_DIR / name
+    if number <= 0 or not path.exists():
+        return "(no line: the compiler's own moves and spills)" if number == 0 else ""
+    lines = path.read_text().splitlines()
+    return lines[number - 1].strip()[:80] if number <= len(lines) else ""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scene", nargs="?", default="conference")
+    ap.add_argument("--size", type=int, default=128, help="frame width and height (default 128)")
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--units", type=int, default=1)
+    ap.add_argument("--treelets", action="store_true")
+    ap.add_argument("--no-l2", action="store_true")
+    ap.add_argument("--shader", default="tail", choices=("tail", "continuation"))
+    ap.add_argument("--accel", default="bkd")
+    ap.add_argument("--device", default="Portable", help="the device (default: PoCL's)")
+    ap.add_argument("--top", type=int, default=30, help="lines to print (default 30)")
+    ap.add_argument("--keep", help="keep cachegrind's output file here")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        child(args)
+        return
+    if not shutil.which("valgrind"):
+        sys.exit("kernel_profile: valgrind not found (Debian: apt-get install valgrind)")
+    env = dict(os.environ, RTECL_KERNEL_OPTIONS=(os.environ.get("RTECL_KERNEL_OPTIONS", "") + " -g").strip(),
+               OPENBLAS_NUM_THREADS="1", POCL_CPU_MAX_CU_NUM="1", POCL_MAX_PTHREAD_COUNT="1")
+    cmd = [sys.executable, __file__, "--child", *sys.argv[1:]]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(args.keep or Path(tmp) / "cachegrind.out")
+        # A first run compiles the kernel for Valgrind's CPU into PoCL's cache, so that the
+        # counted run's compile is a cache hit (compiler code is not kernel code either way).
+        for tool in (["--tool=none"], ["--tool=cachegrind", "--cache-sim=yes", f"--cachegrind-out-file={out}"]):
+            run = subprocess.run(["valgrind", *tool, *cmd], env=env, capture_output=True, text=True)
+            if run.returncode:
+                said = [line for line in run.stderr.splitlines() if line and not line.startswith("==")]
+                sys.exit(f"kernel_profile: the frame failed under valgrind: {said[-1] if said else run.returncode}")
+        frame = json.loads(run.stdout.strip().splitlines()[-1])
+        ir, d1 = kernel_lines(out)
+    total = sum(ir.values())
+    if not total:
+        sys.exit(f"kernel_profile: no kernel lines in the profile (device {frame['device']}: PoCL's is needed)")
+    print(f"{args.scene} {args.size}x{args.size}x{args.spp}, {args.accel}, {args.shader}, "
+          f"L2 {'off' if args.no_l2 else 'on'}, treelets {'on' if args.treelets else 'off'}, {args.units} unit(s) "
+          f"on {frame['device']}: {frame['rays']:,} rays, {frame['cycles']:,} cycles")
+    print(f"kernel: {total:,} instructions, {total / frame['rays']:,.0f} per ray, "
+          f"{sum(d1.values()) / frame['rays']:.1f} D1 read misses per ray")
+    files = collections.Counter()
+    for (name, _), v in ir.items():
+        files[name] += v
+    print("by file: " + ", ".join(f"{name} {v / total:.1%}" for name, v in files.most_common()))
+    print(f"{'Ir':>6} {'D1mr/ray':>8}  line")
+    for (name, number), v in ir.most_common(args.top):
+        print(f"{v / total:6.1%} {d1[name, number] / frame['rays']:8.2f}  {name}:{number}  {source_line(name, number)}")
+
+
+if __name__ == "__main__":
+    main()
