@@ -1,6 +1,6 @@
 """The engine kernel's line profile, counted rather than sampled: one frame simulated under
-Valgrind's cachegrind on PoCL with line tables (``-g``), its instructions (Ir) and first-level
-data-cache read misses (D1mr) per kernel source line.
+Valgrind's cachegrind on PoCL with line tables (``-g``), its instructions (Ir), first-level
+data-cache read misses (D1mr) and mispredicted conditional branches (Bcm) per kernel source line.
 
     python benchmarks/kernel_profile.py [SCENE] [--size 128] [--spp 16] [--units 1] [--treelets]
                                         [--no-l2] [--shader tail|continuation] [--accel bkd]
@@ -57,9 +57,10 @@ def child(args) -> None:
     print(json.dumps({"rays": rec["rays"], "cycles": rec["cycles"], "device": rec["device"]}))
 
 
-def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter]:
-    """Ir and D1mr per (kernel source file, line) of a cachegrind output file."""
-    ir, d1 = collections.Counter(), collections.Counter()
+def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter, collections.Counter]:
+    """Ir, D1mr and mispredicted conditional branches (Bcm) per (kernel source file, line) of a
+    cachegrind output file."""
+    ir, d1, bcm = collections.Counter(), collections.Counter(), collections.Counter()
     events, where = [], None
     for line in path.read_text().splitlines():
         if line.startswith("events:"):
@@ -73,7 +74,8 @@ def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter]:
             counts = dict(zip(events, map(int, fields[1:])))
             ir[key] += counts.get("Ir", 0)
             d1[key] += counts.get("D1mr", 0)
-    return ir, d1
+            bcm[key] += counts.get("Bcm", 0)
+    return ir, d1, bcm
 
 
 def source_line(name: str, number: int) -> str:
@@ -111,13 +113,14 @@ def main() -> None:
         out = Path(args.keep or Path(tmp) / "cachegrind.out")
         # A first run compiles the kernel for Valgrind's CPU into PoCL's cache, so that the
         # counted run's compile is a cache hit (compiler code is not kernel code either way).
-        for tool in (["--tool=none"], ["--tool=cachegrind", "--cache-sim=yes", f"--cachegrind-out-file={out}"]):
+        counted = ["--tool=cachegrind", "--cache-sim=yes", "--branch-sim=yes", f"--cachegrind-out-file={out}"]
+        for tool in (["--tool=none"], counted):
             run = subprocess.run(["valgrind", *tool, *cmd], env=env, capture_output=True, text=True)
             if run.returncode:
                 said = [line for line in run.stderr.splitlines() if line and not line.startswith("==")]
                 sys.exit(f"kernel_profile: the frame failed under valgrind: {said[-1] if said else run.returncode}")
         frame = json.loads(run.stdout.strip().splitlines()[-1])
-        ir, d1 = kernel_lines(out)
+        ir, d1, bcm = kernel_lines(out)
     total = sum(ir.values())
     if not total:
         sys.exit(f"kernel_profile: no kernel lines in the profile (device {frame['device']}: PoCL's is needed)")
@@ -125,14 +128,16 @@ def main() -> None:
           f"L2 {'off' if args.no_l2 else 'on'}, treelets {'on' if args.treelets else 'off'}, {args.units} unit(s) "
           f"on {frame['device']}: {frame['rays']:,} rays, {frame['cycles']:,} cycles")
     print(f"kernel: {total:,} instructions, {total / frame['rays']:,.0f} per ray, "
-          f"{sum(d1.values()) / frame['rays']:.1f} D1 read misses per ray")
+          f"{sum(d1.values()) / frame['rays']:.1f} first-level data-cache read misses and "
+          f"{sum(bcm.values()) / frame['rays']:.1f} mispredicted branches per ray (cachegrind's models)")
     files = collections.Counter()
     for (name, _), v in ir.items():
         files[name] += v
     print("by file: " + ", ".join(f"{name} {v / total:.1%}" for name, v in files.most_common()))
-    print(f"{'Ir':>6} {'D1mr/ray':>8}  line")
+    print(f"{'Ir':>6} {'D1mr/ray':>8} {'Bcm/ray':>7}  line")
     for (name, number), v in ir.most_common(args.top):
-        print(f"{v / total:6.1%} {d1[name, number] / frame['rays']:8.2f}  {name}:{number}  {source_line(name, number)}")
+        print(f"{v / total:6.1%} {d1[name, number] / frame['rays']:8.2f} {bcm[name, number] / frame['rays']:7.2f}  "
+              f"{name}:{number}  {source_line(name, number)}")
 
 
 if __name__ == "__main__":
