@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import os
 import shutil
@@ -32,7 +33,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-KERNEL_DIR = Path(__file__).resolve().parent.parent / "kernels"
+from rtecl.kernels import KERNEL_DIR
+
 #: PoCL compiles the kernel from a copy of its main source in its cache, one line below the
 #: original: rtecl.device prefixes a comment naming the headers' hash.
 POCL_COPY = "/pocl/kcache/"
@@ -70,7 +72,8 @@ def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter, 
             where = ("engine.cl", -1) if POCL_COPY in name else (Path(name).name, 0) if str(KERNEL_DIR) in name else None
         elif where and line[:1].isdigit():
             fields = line.split()
-            key = (where[0], max(int(fields[0]) + where[1], 0) if int(fields[0]) else 0)
+            number = int(fields[0])
+            key = (where[0], number + where[1] if number else 0)
             counts = dict(zip(events, map(int, fields[1:])))
             ir[key] += counts.get("Ir", 0)
             d1[key] += counts.get("D1mr", 0)
@@ -78,11 +81,16 @@ def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter, 
     return ir, d1, bcm
 
 
-def source_line(name: str, number: int) -> str:
+@functools.cache
+def _lines(name: str) -> list[str]:
     path = KERNEL_DIR / name
-    if number <= 0 or not path.exists():
-        return "(no line: the compiler's own moves and spills)" if number == 0 else ""
-    lines = path.read_text().splitlines()
+    return path.read_text().splitlines() if path.exists() else []
+
+
+def source_line(name: str, number: int) -> str:
+    if number <= 0:
+        return "(no line: the compiler's own moves and spills)"
+    lines = _lines(name)
     return lines[number - 1].strip()[:80] if number <= len(lines) else ""
 
 
@@ -111,9 +119,9 @@ def main() -> None:
     cmd = [sys.executable, __file__, "--child", *sys.argv[1:]]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep or Path(tmp) / "cachegrind.out")
+        counted = ["--tool=cachegrind", "--cache-sim=yes", "--branch-sim=yes", f"--cachegrind-out-file={out}"]
         # A first run compiles the kernel for Valgrind's CPU into PoCL's cache, so that the
         # counted run's compile is a cache hit (compiler code is not kernel code either way).
-        counted = ["--tool=cachegrind", "--cache-sim=yes", "--branch-sim=yes", f"--cachegrind-out-file={out}"]
         for tool in (["--tool=none"], counted):
             run = subprocess.run(["valgrind", *tool, *cmd], env=env, capture_output=True, text=True)
             if run.returncode:

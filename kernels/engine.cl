@@ -152,7 +152,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
     treelet_queue_changed(machine, state, 0u);
 #endif
     /* Each unit's next events, the first of them (its wake: the loop's scan over the units reads
-     * one word a unit, where taking the least of four cost 8 units a fifth of the kernel's extra
+     * one word a unit, where taking the least of four cost 8 units a quarter of the kernel's extra
      * instructions over one) and the cycle from which its idle cycles are still to be accounted.
      * A cycle costs only the units that act in it: another unit's events change only with its
      * own actions, but for its IO unit's, which the queues' emptying or filling moves. */

@@ -51,7 +51,7 @@ ENGINE_THREAD = record_dtype(
         ("spawn", U4, PACKET), ("slot", U4, PACKET), ("lane_sp", U4, PACKET), ("ray", RAY, PACKET),
         ("pad_end", U4, PACKET),
     ],
-    8 * 2 + 4 * 8 + 16 * 7 + 16 * 5 + 64 + 192 + 128 + 16,
+    10 * 64,
 )
 
 #: A ray's stack entry in its queue record (16 B; counted 12 B: a node, the ray's interval
