@@ -16,10 +16,25 @@ ALWAYS_INLINE uint accel_root(__global const uchar *image, RAY_PRE_SPACE const R
     return image_header(image)->root;
 }
 
-/* The step of a node along `axis` whose child c spans [b[2c], b[2c+1]] and is child[c]. */
+/* The step of a node along `axis` whose child c spans [b[2c], b[2c+1]] and is child[c]. A
+ * packet's rays are clipped together (trav.h, PacketLanes); a single ray alone. */
 ALWAYS_INLINE int bkd_step(RAY_PRE_SPACE const RayPre p[PACKET], int axis, const float b[4], const uint child[2],
                     uint *ref, float near[PACKET], float far[PACKET], StackEntry *pushed)
 {
+#if PACKET > 1
+    PacketLanes nr, fr, n0, f0, n1, f1;
+    packet_load(near, far, &nr, &fr);
+    packet_t o, id;
+    packet_axis(p, axis, &o, &id);
+    const int votes = packet_vote(id < (packet_t)(0.0f), nr.v <= fr.v);
+    n0 = n1 = nr;
+    f0 = f1 = fr;
+    SLAB_CLIP(packet_t, b[0], b[1], o, id, n0.v, f0.v);
+    SLAB_CLIP(packet_t, b[2], b[3], o, id, n1.v, f1.v);
+    packet_keep_inactive(nr, fr, &n0, &f0);
+    packet_keep_inactive(nr, fr, &n1, &f1);
+    return step_children(child[0], child[1], n0.s, f0.s, n1.s, f1.s, votes > 0, ref, near, far, pushed);
+#else
     float n0[PACKET], f0[PACKET], n1[PACKET], f1[PACKET];
     int votes = 0;
     for (int i = 0; i < PACKET; ++i) {
@@ -32,6 +47,7 @@ ALWAYS_INLINE int bkd_step(RAY_PRE_SPACE const RayPre p[PACKET], int axis, const
         }
     }
     return step_children(child[0], child[1], n0, f0, n1, f1, votes > 0, ref, near, far, pushed);
+#endif
 }
 
 ALWAYS_INLINE void accel_leaf(uint ref, uint *first, uint *count)

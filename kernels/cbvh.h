@@ -28,6 +28,19 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
 {
     __global const CbvhNode *n = IMAGE_NODE(CbvhNode, image, *ref);
     const int empty1 = n->count1 == 0 && n->ref1 == 0;
+#if PACKET > 1
+    PacketLanes nr, fr, c0n, c0f, c1n, c1f;
+    packet_load(near, far, &nr, &fr);
+    c0n = c1n = nr;
+    c0f = c1f = fr;
+    packet_box_clip(p, n->lo0, n->hi0, &c0n, &c0f);
+    packet_box_clip(p, n->lo1, n->hi1, &c1n, &c1f);
+    if (empty1) { c1n.v = (packet_t)(INFINITY); c1f.v = (packet_t)(-INFINITY); }
+    packet_keep_inactive(nr, fr, &c0n, &c0f);
+    packet_keep_inactive(nr, fr, &c1n, &c1f);
+    const int votes = packet_vote(c1n.v < c0n.v, (nr.v <= fr.v) & (c0n.v <= c0f.v) & (c1n.v <= c1f.v));
+    float *n0 = c0n.s, *f0 = c0f.s, *n1 = c1n.s, *f1 = c1f.s;
+#else
     float n0[PACKET], f0[PACKET], n1[PACKET], f1[PACKET];
     int votes = 0;
     for (int i = 0; i < PACKET; ++i) {
@@ -40,6 +53,7 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
             if (n0[i] <= f0[i] && n1[i] <= f1[i]) votes += VOTE(n1[i] < n0[i]);
         }
     }
+#endif
     return step_children(cbvh_child_ref(n->ref0, n->count0), cbvh_child_ref(n->ref1, n->count1),
                          n0, f0, n1, f1, votes > 0, ref, near, far, pushed);
 }

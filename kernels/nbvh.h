@@ -22,6 +22,18 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
     __global const NbvhNode *n = IMAGE_NODE(NbvhNode, image, *ref);
     const uint count = n->meta >> 2, instance = !count && (n->meta & 3u) == 3u;
     const uint axis = count || instance ? 0u : n->meta & 3u;  /* a leaf's votes are unused */
+#if PACKET > 1
+    PacketLanes n0, f0, n1, f1;
+    packet_load(near, far, &n0, &f0);
+    packet_t o, id;
+    packet_axis(p, axis, &o, &id);
+    const int votes = packet_vote(id < (packet_t)(0.0f), n0.v <= f0.v);
+    n1 = n0;
+    f1 = f0;
+    packet_box_clip(p, n->lo, n->hi, &n1, &f1);
+    packet_keep_inactive(n0, f0, &n1, &f1);
+    for (int i = 0; i < PACKET; ++i) { near[i] = n1.s[i]; far[i] = f1.s[i]; }
+#else
     int votes = 0;
     for (int i = 0; i < PACKET; ++i) {
         if (near[i] <= far[i]) {
@@ -29,6 +41,7 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
             votes += VOTE(p[i].invd[axis] < 0.0f);
         }
     }
+#endif
     if (!packet_active(near, far)) return 0;
     if (count || instance) {
         *ref = instance ? MAKE_REF(REF_INSTANCE, n->index) : MAKE_LEAF_RANGE(n->index, count);

@@ -61,9 +61,11 @@ ALWAYS_INLINE RayPre ray_prepare(const Ray r)
 /* A far end moved outward by the rounding bound. Multiplicative, so that infinities stay
  * infinite (an additive |t| * eps turns -inf into NaN, and a NaN far end silently keeps a ray
  * alive in the engine's packets). */
+#define GROW_FAR(T, t) ((t) * ((t) > (T)(0.0f) ? (T)(SLAB_FAR_GROW) : (T)(1.0f / SLAB_FAR_GROW)))
+
 ALWAYS_INLINE float grow_far(float t)
 {
-    return t * (t > 0.0f ? SLAB_FAR_GROW : 1.0f / SLAB_FAR_GROW);
+    return GROW_FAR(float, t);
 }
 
 /* grow_far of four and of eight far ends at once (the wide nodes' children), for intervals that
@@ -80,14 +82,22 @@ ALWAYS_INLINE float8 grow_far8(float8 t) { return t * SLAB_FAR_GROW; }
  * (a -0 comes out +0, which no comparison tells apart). */
 #define SLAB_T(b, o, invd, zero) fma((b) - (o), (invd), (zero))  /* zero: 0 of the operands' type */
 
+/* Clip [near, far] (lvalues) by the slab [lo, hi] of a ray's origin o and reciprocal direction
+ * id along one axis, all of type T: a float, or a vector of a packet's rays (bkd_step.h), the
+ * same operations on each. Operands are evaluated more than once: pass values. */
+#define SLAB_CLIP(T, lo, hi, o, id, near, far) do { \
+        const T t0_ = SLAB_T((T)(lo), (o), (id), (T)(0.0f)), t1_ = SLAB_T((T)(hi), (o), (id), (T)(0.0f)); \
+        const T tn_ = MIN(t0_, t1_), tm_ = MAX(t0_, t1_); \
+        const T tf_ = GROW_FAR(T, tm_); \
+        (near) = MAX((near), tn_); \
+        (far) = MIN((far), tf_); \
+    } while (0)
+
 /* Clip [*near, *far] by the slab [lo, hi] along axis a. */
 ALWAYS_INLINE void slab_clip(RAY_PRE_SPACE const RayPre *p, int a, float lo, float hi, float *near, float *far)
 {
-    float t0 = SLAB_T(lo, p->org[a], p->invd[a], 0.0f);
-    float t1 = SLAB_T(hi, p->org[a], p->invd[a], 0.0f);
-    float tn = MIN(t0, t1), tf = grow_far(MAX(t0, t1));
-    *near = MAX(*near, tn);
-    *far = MIN(*far, tf);
+    const float o = p->org[a], id = p->invd[a];
+    SLAB_CLIP(float, lo, hi, o, id, *near, *far);
 }
 
 /* The far end of an interval once a hit at t is known. Grown like a slab's far end: a node's

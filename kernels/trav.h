@@ -29,6 +29,75 @@
 #define STACK_SPACE __private
 #endif
 
+/* A packet's rays side by side in one vector (PACKET > 1: the engine's threads), so that a
+ * step's slab tests (ray.h SLAB_CLIP) are one vector operation for all its rays, where a branch
+ * on each ray's activity mispredicted as often as the rays differ: under PoCL (kernel_profile,
+ * Conference 128x128x16 tail L2 on, one unit, B-KD tree) 14% fewer instructions and half the
+ * mispredicted branches per ray (12,291 -> 10,548; 93.3 -> 46.8). The functional kernels'
+ * single rays keep the scalar tests, 4% faster for them on Intel's runtime. */
+#if PACKET > 1
+#if PACKET == 2
+typedef float2 packet_t;
+typedef int2 packet_mask_t;
+#elif PACKET == 4
+typedef float4 packet_t;
+typedef int4 packet_mask_t;
+#elif PACKET == 8
+typedef float8 packet_t;
+typedef int8 packet_mask_t;
+#else
+typedef float16 packet_t;
+typedef int16 packet_mask_t;
+#endif
+typedef union { packet_t v; float s[PACKET]; } PacketLanes;
+
+/* The packet's intervals as vectors. */
+ALWAYS_INLINE void packet_load(const float near[PACKET], const float far[PACKET], PacketLanes *n, PacketLanes *f)
+{
+    for (int i = 0; i < PACKET; ++i) { n->s[i] = near[i]; f->s[i] = far[i]; }
+}
+
+/* The rays' origins and reciprocal directions along axis a. */
+ALWAYS_INLINE void packet_axis(RAY_PRE_SPACE const RayPre p[PACKET], int a, packet_t *o, packet_t *id)
+{
+    PacketLanes lo, li;
+    for (int i = 0; i < PACKET; ++i) { lo.s[i] = p[i].org[a]; li.s[i] = p[i].invd[a]; }
+    *o = lo.v;
+    *id = li.v;
+}
+
+/* Clip [n, f] by the box [lo, hi] (every ray's lane, active or not: keep_inactive restores). */
+ALWAYS_INLINE void packet_box_clip(RAY_PRE_SPACE const RayPre p[PACKET], __global const float *lo,
+                                   __global const float *hi, PacketLanes *n, PacketLanes *f)
+{
+    for (int a = 0; a < 3; ++a) {
+        packet_t o, id;
+        packet_axis(p, a, &o, &id);
+        SLAB_CLIP(packet_t, lo[a], hi[a], o, id, n->v, f->v);
+    }
+}
+
+/* The packet's vote (VOTE) on a condition over its rays in `active` (lanes -1 where each holds),
+ * without a branch: a lane gives 1 where `cond` holds, else -1, and 0 where it is not active. */
+ALWAYS_INLINE int packet_vote(packet_mask_t cond, packet_mask_t active)
+{
+    union { packet_mask_t v; int s[PACKET]; } votes;
+    votes.v = -(cond | (packet_mask_t)(1)) & active;
+    int sum = 0;
+    for (int i = 0; i < PACKET; ++i) sum += votes.s[i];
+    return sum;
+}
+
+/* Lanes whose interval [n0, f0] was empty before a clip keep it as it was: the scalar tests
+ * skip inactive rays, and their intervals must come out the same. */
+ALWAYS_INLINE void packet_keep_inactive(PacketLanes n0, PacketLanes f0, PacketLanes *n, PacketLanes *f)
+{
+    const packet_mask_t active = n0.v <= f0.v;
+    n->v = active ? n->v : n0.v;
+    f->v = active ? f->v : f0.v;
+}
+#endif
+
 /* A deferred subtree: 4 B ref plus near/far per ray (36 B for a 4-ray packet, SPEC §1.1). */
 typedef struct { uint ref; float near[PACKET]; float far[PACKET]; } StackEntry;
 

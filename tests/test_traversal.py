@@ -57,6 +57,14 @@ def test_brute_force_exact(rt, name, accel, packet):
     _exact(rt, TINY[name](), accel, packet)
 
 
+@pytest.mark.parametrize("packet", [2, 8, 16])
+@pytest.mark.parametrize("accel", ("bkd", "nbvh", "cbvh"))
+def test_packet_vectors_brute_force_exact(rt, accel, packet):
+    # The binary structures clip a packet's rays as one vector of PACKET lanes (trav.h
+    # PacketLanes): every width the tracer takes, against brute force.
+    _exact(rt, TINY["soup300"](), accel, packet)
+
+
 @pytest.mark.parametrize("packet", [1, 4])
 @pytest.mark.parametrize("accel", ACCELS)
 def test_indexed_vertices_brute_force_exact(rt, accel, packet):
