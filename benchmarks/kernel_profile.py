@@ -94,20 +94,42 @@ def source_line(name: str, number: int) -> str:
     return lines[number - 1].strip()[:80] if number <= len(lines) else ""
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def frame_arguments(ap: argparse.ArgumentParser, size: int, device: tuple[str, str]) -> None:
+    """The frame a profile simulates, its device (``device``: the default and its name), the
+    lines to print (also benchmarks/intel_profile.py's)."""
     ap.add_argument("scene", nargs="?", default="conference")
-    ap.add_argument("--size", type=int, default=128, help="frame width and height (default 128)")
+    ap.add_argument("--size", type=int, default=size, help=f"frame width and height (default {size})")
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--units", type=int, default=1)
     ap.add_argument("--treelets", action="store_true")
     ap.add_argument("--no-l2", action="store_true")
     ap.add_argument("--shader", default="tail", choices=("tail", "continuation"))
     ap.add_argument("--accel", default="bkd")
-    ap.add_argument("--device", default="Portable", help="the device (default: PoCL's)")
+    ap.add_argument("--device", default=device[0], help=f"the device (default: {device[1]})")
     ap.add_argument("--top", type=int, default=30, help="lines to print (default 30)")
-    ap.add_argument("--keep", help="keep cachegrind's output file here")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+
+
+def frame_title(args, device: str) -> str:
+    """The profiled frame in words."""
+    return (f"{args.scene} {args.size}x{args.size}x{args.spp}, {args.accel}, {args.shader}, "
+            f"L2 {'off' if args.no_l2 else 'on'}, treelets {'on' if args.treelets else 'off'}, {args.units} unit(s) "
+            f"on {device}")
+
+
+def by_file(counts: collections.Counter) -> str:
+    """The shares of (file, line) ``counts`` by file."""
+    files = collections.Counter()
+    for (name, _), v in counts.items():
+        files[name] += v
+    total = sum(files.values())
+    return "by file: " + ", ".join(f"{name} {v / total:.1%}" for name, v in files.most_common())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    frame_arguments(ap, size=128, device=("Portable", "PoCL's"))
+    ap.add_argument("--keep", help="keep cachegrind's output file here")
     args = ap.parse_args()
     if args.child:
         child(args)
@@ -132,16 +154,11 @@ def main() -> None:
     total = sum(ir.values())
     if not total:
         sys.exit(f"kernel_profile: no kernel lines in the profile (device {frame['device']}: PoCL's is needed)")
-    print(f"{args.scene} {args.size}x{args.size}x{args.spp}, {args.accel}, {args.shader}, "
-          f"L2 {'off' if args.no_l2 else 'on'}, treelets {'on' if args.treelets else 'off'}, {args.units} unit(s) "
-          f"on {frame['device']}: {frame['rays']:,} rays, {frame['cycles']:,} cycles")
+    print(f"{frame_title(args, frame['device'])}: {frame['rays']:,} rays, {frame['cycles']:,} cycles")
     print(f"kernel: {total:,} instructions, {total / frame['rays']:,.0f} per ray, "
           f"{sum(d1.values()) / frame['rays']:.1f} first-level data-cache read misses and "
           f"{sum(bcm.values()) / frame['rays']:.1f} mispredicted branches per ray (cachegrind's models)")
-    files = collections.Counter()
-    for (name, _), v in ir.items():
-        files[name] += v
-    print("by file: " + ", ".join(f"{name} {v / total:.1%}" for name, v in files.most_common()))
+    print(by_file(ir))
     print(f"{'Ir':>6} {'D1mr/ray':>8} {'Bcm/ray':>7}  line")
     for (name, number), v in ir.most_common(args.top):
         print(f"{v / total:6.1%} {d1[name, number] / frame['rays']:8.2f} {bcm[name, number] / frame['rays']:7.2f}  "

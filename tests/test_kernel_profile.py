@@ -1,5 +1,6 @@
 """benchmarks/kernel_profile.py's reading of cachegrind's output: each kernel line's counts, the
-PoCL copy of the main source one line below the original, nothing from outside the kernels."""
+PoCL copy of the main source one line below the original, nothing from outside the kernels; and
+benchmarks/intel_profile.py's mapping of perf's samples through the kernel's line table."""
 
 import importlib.util
 from pathlib import Path
@@ -7,8 +8,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def load_tool():
-    spec = importlib.util.spec_from_file_location("kernel_profile", ROOT / "benchmarks" / "kernel_profile.py")
+def load_tool(name="kernel_profile"):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -39,3 +40,28 @@ def test_counts_per_kernel_line(tmp_path):
     assert d1[("engine.cl", 100)] == 3 and d1[("engine_cache.h", 39)] == 5
     assert bcm[("engine.cl", 100)] == 2 and bcm[("engine_cache.h", 39)] == 1
     assert tool.source_line("engine_cache.h", 39) == cache.read_text().splitlines()[38].strip()[:80]
+
+
+def test_samples_per_kernel_line():
+    tool = load_tool("intel_profile")
+    decoded = "\n".join([
+        "Contents of the .debug_line section:",
+        "engine_cache.h:",
+        "File name                            Line number    Starting address    View    Stmt",
+        "./1:[++]",
+        "1                                            119                   0               x",
+        "1                                              0               0x187",
+        "/work/main/kernels/engine_threads.h:",
+        "engine_threads.h                              59               0x22c               x",
+        "engine_threads.h                              60               0x240               x",
+    ])
+    table = tool.line_table(decoded)
+    assert table == [(0, ("engine.cl", 119)), (0x187, ("engine.cl", 0)), (0x22c, ("engine_threads.h", 59)),
+                     (0x240, ("engine_threads.h", 60))]
+    base = 0x7F0000001000
+    ips = [base, base + 0x186, base + 0x187, base + 0x230, base + 0x240, base + 0x2FF, base + 0x300, 0x400000]
+    lines, total = tool.attribute(ips, base, 0x300, table)
+    # Outside the kernel's code (past its end, another library) counts in the total only.
+    assert total == 8
+    assert dict(lines) == {("engine.cl", 119): 2, ("engine.cl", 0): 1, ("engine_threads.h", 59): 1,
+                           ("engine_threads.h", 60): 2}
