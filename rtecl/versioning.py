@@ -63,6 +63,11 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+43f61fbfdbfb": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "issue 16/16: a 4-way cache set looked up as uint4 vectors of its tags and ages, without a "
+        "branch (kernels/engine_cache.h cache_find4): every counter, cycle, channel's bytes, latency "
+        "histogram and pixel of the 72-run dump identical, and the reference matrix without a difference"),
     "0.1.0+e064d319485d": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "issue 16/16: the binary structures' steps (B-KD, node and child BVHs) clip a packet's rays as "
