@@ -83,8 +83,8 @@ ALWAYS_INLINE float8 grow_far8(float8 t) { return t * SLAB_FAR_GROW; }
 #define SLAB_T(b, o, invd, zero) fma((b) - (o), (invd), (zero))  /* zero: 0 of the operands' type */
 
 /* Clip [near, far] (lvalues) by the slab [lo, hi] of a ray's origin o and reciprocal direction
- * id along one axis, all of type T: a float, or a vector of a packet's rays (bkd_step.h), the
- * same operations on each. Operands are evaluated more than once: pass values. */
+ * id along one axis, all of type T: a float, or a vector of a packet's rays (trav.h PacketLanes),
+ * the same operations on each. Operands are evaluated more than once: pass values. */
 #define SLAB_CLIP(T, lo, hi, o, id, near, far) do { \
         const T t0_ = SLAB_T((T)(lo), (o), (id), (T)(0.0f)), t1_ = SLAB_T((T)(hi), (o), (id), (T)(0.0f)); \
         const T tn_ = MIN(t0_, t1_), tm_ = MAX(t0_, t1_); \

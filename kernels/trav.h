@@ -33,7 +33,7 @@
  * step's slab tests (ray.h SLAB_CLIP) are one vector operation for all its rays, where a branch
  * on each ray's activity mispredicted as often as the rays differ: under PoCL (kernel_profile,
  * Conference 128x128x16 tail L2 on, one unit, B-KD tree) 14% fewer instructions and half the
- * mispredicted branches per ray (12,291 -> 10,548; 93.3 -> 46.8). The functional kernels'
+ * mispredicted branches per ray (12,291 -> 10,540; 93.3 -> 46.8). The functional kernels'
  * single rays keep the scalar tests, 4% faster for them on Intel's runtime. */
 #if PACKET > 1
 #if PACKET == 2

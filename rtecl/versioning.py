@@ -63,6 +63,10 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+b56316697bc2": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "review mend of 16/16: two comments corrected (a figure, a reference): every counter, cycle, "
+        "channel's bytes, latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+43f61fbfdbfb": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "issue 16/16: a 4-way cache set looked up as uint4 vectors of its tags and ages, without a "
