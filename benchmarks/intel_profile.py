@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from kernel_profile import by_file, frame_arguments, frame_title, source_line  # noqa: E402
+from kernel_profile import by_file, frame_arguments, frame_runner, frame_title, source_line  # noqa: E402
 
 #: Bytes at the start of the kernel's code that find it in the process's memory.
 PROBE_BYTES = 48
@@ -73,19 +73,7 @@ def child(args) -> None:
     """Build and run the engine once, print where its kernel's code is, then simulate frames."""
     import dataclasses
 
-    from rtecl.accel import build
-    from rtecl.camera import camera_for
-    from rtecl.catalog import load_scene
-    from rtecl.device import runtime
-    from rtecl.engine import EngineConfig, simulate
-    from rtecl.host.ao import AOParams
-
-    sc = load_scene(args.scene)
-    img = build(sc, args.accel)
-    rt = runtime(args.device)
-    cfg = EngineConfig(l2=not args.no_l2, treelets=args.treelets, units=args.units)
-    cam = dataclasses.replace(camera_for(sc), width=args.size, height=args.size)
-    frame = lambda c: simulate(sc, img, rt, c, AOParams(spp=args.spp), cfg, shader=args.shader)  # noqa: E731
+    rt, cam, frame = frame_runner(args)
     rec = frame(dataclasses.replace(cam, width=16, height=16)).record
     binary = next(p.binaries[0] for (source, _), p in rt._programs.items() if source == "engine.cl")
     elf = binary.find(b"\x7fELF", 64)  # the object inside the runtime's own container
@@ -96,10 +84,9 @@ def child(args) -> None:
     offset, size = code_section(obj)
     base = find_in_memory(binary[elf + offset: elf + offset + size])
     print(json.dumps({"base": base, "size": size, "device": rec["device"]}), flush=True)
-    frames, rays, began = 0, 0, time.perf_counter()
+    began = time.perf_counter()
     while time.perf_counter() - began < args.seconds + 30:  # until the parent stops it
-        rays += frame(cam).record["rays"]
-        frames += 1
+        frame()
 
 
 def line_table(decoded: str) -> list[tuple[int, tuple[str, int]]]:

@@ -40,8 +40,9 @@ from rtecl.kernels import KERNEL_DIR
 POCL_COPY = "/pocl/kcache/"
 
 
-def child(args) -> None:
-    """Simulate the frame (under Valgrind) and print its record's rays and cycles."""
+def frame_runner(args):
+    """The profiled frame's runtime, its camera, and a function simulating a frame of the
+    configuration through a camera (default that one): its result (also intel_profile's)."""
     import dataclasses
 
     from rtecl.accel import build
@@ -53,9 +54,19 @@ def child(args) -> None:
 
     sc = load_scene(args.scene)
     img = build(sc, args.accel)
+    rt = runtime(args.device)
     cam = dataclasses.replace(camera_for(sc), width=args.size, height=args.size)
     cfg = EngineConfig(l2=not args.no_l2, treelets=args.treelets, units=args.units)
-    rec = simulate(sc, img, runtime(args.device), cam, AOParams(spp=args.spp), cfg, shader=args.shader).record
+
+    def frame(camera=cam):
+        return simulate(sc, img, rt, camera, AOParams(spp=args.spp), cfg, shader=args.shader)
+
+    return rt, cam, frame
+
+
+def child(args) -> None:
+    """Simulate the frame (under Valgrind) and print its record's rays and cycles."""
+    rec = frame_runner(args)[2]().record
     print(json.dumps({"rays": rec["rays"], "cycles": rec["cycles"], "device": rec["device"]}))
 
 

@@ -23,7 +23,7 @@ def test_counts_per_kernel_line(tmp_path):
         "desc: I1 cache: 32768 B, 64 B, 8-way associative",
         "cmd: python",
         "events: Ir I1mr ILmr Dr D1mr DLmr Dw D1mw DLmw Bc Bcm Bi Bim",
-        "fl=/root/.cache/pocl/kcache/tempfile_AbCdEf.cl",
+        "fl=.cache/pocl/kcache/tempfile_AbCdEf.cl",  # PoCL's copy, wherever its cache is
         "fn=_pocl_kernel_engine_run",
         "0 7 0 0 0 0 0 0 0 0 0 0 0 0",
         "101 50 0 0 10 3 0 0 0 0 4 2 0 0",
@@ -31,7 +31,7 @@ def test_counts_per_kernel_line(tmp_path):
         "fn=_pocl_kernel_engine_run",
         "39 20 0 0 5 4 0 0 0 0 0 0 0 0",
         "39 1 0 0 1 1 0 0 0 0 1 1 0 0",
-        "fl=/usr/lib/python3.11/ceval.c",
+        "fl=python3.11/ceval.c",
         "fn=_PyEval_EvalFrameDefault",
         "39 1000 0 0 100 90 0 0 0 0 9 9 0 0",
     ]) + "\n")
@@ -51,7 +51,7 @@ def test_samples_per_kernel_line():
         "./1:[++]",
         "1                                            119                   0               x",
         "1                                              0               0x187",
-        "/work/main/kernels/engine_threads.h:",
+        f"{ROOT / 'kernels' / 'engine_threads.h'}:",
         "engine_threads.h                              59               0x22c               x",
         "engine_threads.h                              60               0x240               x",
     ])
