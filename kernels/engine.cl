@@ -105,6 +105,8 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global ulong *ring_loaded_at, __global Result *results,
                          __global EngineThread *threads, __global StackEntry *stacks,
                          __global CacheWay *l1_node, __global CacheWay *l1_vertex, __global CacheWay *l2,
+                         __global CacheFill *l1_node_fill, __global CacheFill *l1_vertex_fill,
+                         __global CacheFill *l2_fill,
                          __global EngineState *state_buffer, __global UnitState *unit_regs,
                          __global MemoryChannel *channels, __global ulong *counters,
                          __global ulong *latency_histogram,
@@ -116,7 +118,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
                          __global ulong *thread_trees, __global const uint *spawn_first,
                          __global const QueueRay *prepared, __global uint *ray_costs, const ulong max_cycle)
 {
-    const Machine mach = {image, l2, channels, counters, unit_regs, event_log, event_count, event_cap,
+    const Machine mach = {image, l2, l2_fill, channels, counters, unit_regs, event_log, event_count, event_cap,
                           ring, ring_loaded_at, results, treelet_start, queues, tournament, pool, pool_stack,
                           chunks, spawn_first, prepared, ray_costs};
     const Machine *machine = &mach;
@@ -142,6 +144,7 @@ __kernel void engine_run(__global const uchar *image, __global QueueRay *ring,
         const ulong t0 = (ulong)u * THREADS;
         units[u] = (Unit){u, regs + u, unit_counters + u * N_COUNTERS, latency_histogram + u * LATENCY_BINS,
                           l1_node + u * L1N_SETS * L1N_WAYS, l1_vertex + u * L1V_SETS * L1V_WAYS,
+                          l1_node_fill + u * L1N_SETS * L1N_WAYS, l1_vertex_fill + u * L1V_SETS * L1V_WAYS,
                           threads + t0, stacks + t0 * STACK_CAP, lane_stacks + t0 * 4 * RAY_STACK};
         Waiting *w = waiting + u;
         for (uint k = 0; k < WAIT_KINDS; ++k) w->tree[k] = thread_trees + ((ulong)u * WAIT_KINDS + k) * TREE_NODES;

@@ -7,38 +7,53 @@
 typedef enum { CACHE_HIT, CACHE_MERGED, CACHE_MISS } CacheOutcome;
 typedef enum { L1_NODE = 0, L1_VERTEX = 1 } L1Cache;
 
+/* A way's tag is the line number it holds (below 2^28: 32-bit addresses, lines of 16 B at
+ * least), with bit 30 set from the line's miss until a lookup finds its fill arrived by the
+ * cycle the lookup was made in: only then is the way's fill cycle (a CacheFill beside it) read,
+ * so that a hit reads the set's tags and ages alone (8 B a way, where the fill cycle beside them
+ * took 16). A request can be for a cycle after the one it is made in (a port or a bank taken,
+ * a prefetch stream), but none for one before: a fill that has arrived by the cycle a request is
+ * made in has arrived for every later request, which may then skip its fill cycle. */
+#define INFLIGHT 0x40000000u
 /* Treelet prefetching (TREELET_PREFETCH 1: into the L1 node cache, 2: into the L2) marks a line
- * it filled in its tag's top bit, above the line number of any 32-bit address, until a demand
- * request uses it; an empty way's tag (all ones) is no mark. */
+ * it filled in its tag's top bit until a demand request uses it; an empty way's tag (all ones)
+ * is no mark. */
 #define PREFETCHED 0x80000000u
 #if TREELET_PREFETCH
-#define TAG_OF(t) ((t) & ~PREFETCHED)
+#define TAG_OF(t) ((t) & ~(PREFETCHED | INFLIGHT))
 #define MARKED(t) (((t) & PREFETCHED) && (t) != 0xFFFFFFFFu)
 #else
-#define TAG_OF(t) (t)
+#define TAG_OF(t) ((t) & ~INFLIGHT)
 #define MARKED(t) 0
 #endif
 
-/* cache_find's outcome once `use` is the way the line is in (`found`) or takes. */
-ALWAYS_INLINE __global CacheWay *cache_use(__global CacheWay *set, uint use, int found, uint line, ulong now,
-                                           CacheOutcome *outcome, uint *evicted)
+/* cache_find's outcome, for a request for cycle `at` made in cycle `now`, once `use` is the way
+ * of `set` the line is in (`found`) or takes (`fill`: the set's fill cycles). */
+ALWAYS_INLINE uint cache_use(__global CacheWay *set, __global const CacheFill *fill, uint use, int found, uint line,
+                             ulong at, ulong now, CacheOutcome *outcome, uint *evicted)
 {
+    const uint tag = set[use].tag;
     if (found) {
-        *outcome = set[use].ready <= now ? CACHE_HIT : CACHE_MERGED;
+        *outcome = CACHE_HIT;
+        if (tag & INFLIGHT) {
+            const ulong ready = fill[use].ready;
+            if (ready > at) *outcome = CACHE_MERGED;
+            if (ready <= now) set[use].tag = tag & ~INFLIGHT;
+        }
     } else {
-        *evicted = MARKED(set[use].tag);
-        set[use].tag = line;
+        *evicted = MARKED(tag);
+        set[use].tag = line | INFLIGHT;
         *outcome = CACHE_MISS;
     }
-    return set + use;
+    return use;
 }
 
 /* cache_find for a set of 4 ways (the spec's associativity of every cache), its tags and ages
  * as uint4: the way found, the oldest and the new ages by vector operations and no branch.
  * Conference 256x256x16 tail L2 on, one unit, Intel's runtime, 14 interleaved pairs: median
  * 1.047x the loops' speed (12 pairs faster); PoCL under Valgrind 2.4% fewer instructions. */
-ALWAYS_INLINE __global CacheWay *cache_find4(__global CacheWay *set, uint line, ulong now, CacheOutcome *outcome,
-                                             uint *evicted)
+ALWAYS_INLINE uint cache_find4(__global CacheWay *set, __global const CacheFill *fill, uint line, ulong at, ulong now,
+                                CacheOutcome *outcome, uint *evicted)
 {
     const uint4 tags = (uint4)(set[0].tag, set[1].tag, set[2].tag, set[3].tag);
     const uint4 ages = (uint4)(set[0].age, set[1].age, set[2].age, set[3].age);
@@ -56,23 +71,25 @@ ALWAYS_INLINE __global CacheWay *cache_find4(__global CacheWay *set, uint line, 
     /* Ways more recent than the one used age by one (a true comparison is all ones: -1). */
     const uint4 next = used ? (uint4)(0u) : ages - as_uint4(ages < (uint4)(age));
     set[0].age = next.s0; set[1].age = next.s1; set[2].age = next.s2; set[3].age = next.s3;
-    return cache_use(set, use, found, line, now, outcome, evicted);
+    return cache_use(set, fill, use, found, line, at, now, outcome, evicted);
 }
 
-/* LRU lookup of line number `line`; a miss allocates the least recently used way at once, so
- * that later requests for the line see it in flight (ready > now) and merge with it; *evicted:
- * whether the way it took held a prefetched line no request had used.
+/* LRU lookup of line number `line` for cycle `at`, made in cycle `now`: the index of the way
+ * (in `cache` and its fill cycles `fill`) the line is in or takes; a miss allocates the least
+ * recently used way at once, so that later requests for the line see it in flight (its fill
+ * cycle later than theirs) and merge with it; *evicted: whether the way it took held a
+ * prefetched line no request had used.
  *
- * Each way keeps its age, its rank in the set by last use (0: the most recent), so a set is
- * one 64 B line of this simulator's own memory with 4 ways where 64-bit stamps took two; the
- * ages start in way order (rtecl/engine/engine.py), the order a set's empty ways fill in.
- * The loops over ways are unrolled (PoCL unrolls none of its own accord): a third fewer
- * instructions a lookup. */
-ALWAYS_INLINE __global CacheWay *cache_find(__global CacheWay *cache, uint sets, uint ways, uint line,
-                                            ulong now, CacheOutcome *outcome, uint *evicted)
+ * Each way keeps its age, its rank in the set by last use (0: the most recent), so a set of 4
+ * ways is 32 B of this simulator's own memory where 64-bit stamps took 64; the ages start in way
+ * order (rtecl/engine/engine.py), the order a set's empty ways fill in. The loops over ways are
+ * unrolled (PoCL unrolls none of its own accord): a third fewer instructions a lookup. */
+ALWAYS_INLINE uint cache_find(__global CacheWay *cache, __global const CacheFill *fill, uint sets, uint ways,
+                              uint line, ulong at, ulong now, CacheOutcome *outcome, uint *evicted)
 {
-    __global CacheWay *set = cache + (line & (sets - 1u)) * ways;
-    if (ways == 4u) return cache_find4(set, line, now, outcome, evicted);
+    const uint first = (line & (sets - 1u)) * ways;
+    __global CacheWay *set = cache + first;
+    if (ways == 4u) return first + cache_find4(set, fill + first, line, at, now, outcome, evicted);
     uint hit = ways, oldest = 0u;
 #pragma unroll
     for (uint w = 0; w < ways; ++w) {
@@ -83,7 +100,7 @@ ALWAYS_INLINE __global CacheWay *cache_find(__global CacheWay *cache, uint sets,
 #pragma unroll
     for (uint w = 0; w < ways; ++w) set[w].age += set[w].age < age;
     set[use].age = 0u;
-    return cache_use(set, use, hit < ways, line, now, outcome, evicted);
+    return first + cache_use(set, fill + first, use, hit < ways, line, at, now, outcome, evicted);
 }
 
 /* A demand request's outcome on `way`: the first use of a prefetched line (late if its fill is
@@ -131,13 +148,14 @@ ALWAYS_INLINE ulong l2_request(const Machine *machine, const Unit *unit, uint co
     at = l2_bank_at(machine, unit, addr, now, at);
     CacheOutcome out;
     uint evicted;
-    __global CacheWay *way = cache_find(machine->l2, L2_SETS, L2_WAYS, addr >> L2_SHIFT, at, &out, &evicted);
-    prefetch_track(unit, way, out, evicted);
+    const uint i = cache_find(machine->l2, machine->l2_fill, L2_SETS, L2_WAYS, addr >> L2_SHIFT, at, now, &out, &evicted);
+    prefetch_track(unit, machine->l2 + i, out, evicted);
     if (out == CACHE_HIT) { cnt[counter_base + 1]++; return at + L2_LAT; }
-    if (out == CACHE_MERGED) { cnt[counter_base + 2]++; return MAX(way->ready, at + L2_LAT); }
+    if (out == CACHE_MERGED) { cnt[counter_base + 2]++; return MAX(machine->l2_fill[i].ready, at + L2_LAT); }
     cnt[counter_base + 3]++;
-    way->ready = memory_fill(machine, unit, addr & ~((1u << L2_SHIFT) - 1u), 1u << L2_SHIFT, now, at + L2_LAT);
-    return way->ready;
+    const ulong ready = memory_fill(machine, unit, addr & ~((1u << L2_SHIFT) - 1u), 1u << L2_SHIFT, now, at + L2_LAT);
+    machine->l2_fill[i].ready = ready;
+    return ready;
 }
 
 /* The cycle an L1 accepts the k-th line request of one pass issued at `now`: L1_PORTS a cycle
@@ -173,21 +191,23 @@ ALWAYS_INLINE ulong l1_request(const Machine *machine, const Unit *unit, L1Cache
     record_event(machine, which == L1_VERTEX ? EVENT_L1_VERTEX : EVENT_L1_NODE, addr);
     CacheOutcome out;
     uint evicted;
-    __global CacheWay *way = which == L1_VERTEX
-        ? cache_find(unit->l1_vertex, L1V_SETS, L1V_WAYS, addr >> L1V_SHIFT, at, &out, &evicted)
-        : cache_find(unit->l1_node, L1N_SETS, L1N_WAYS, addr >> L1N_SHIFT, at, &out, &evicted);
-    prefetch_track(unit, way, out, evicted);
+    const uint i = which == L1_VERTEX
+        ? cache_find(unit->l1_vertex, unit->l1_vertex_fill, L1V_SETS, L1V_WAYS, addr >> L1V_SHIFT, at, now, &out, &evicted)
+        : cache_find(unit->l1_node, unit->l1_node_fill, L1N_SETS, L1N_WAYS, addr >> L1N_SHIFT, at, now, &out, &evicted);
+    __global CacheFill *fill = (which == L1_VERTEX ? unit->l1_vertex_fill : unit->l1_node_fill) + i;
+    prefetch_track(unit, (which == L1_VERTEX ? unit->l1_vertex : unit->l1_node) + i, out, evicted);
     if (out == CACHE_HIT) { cnt[base + 1]++; return at; }
-    if (out == CACHE_MERGED) { cnt[base + 2]++; return MAX(way->ready, at); }
+    if (out == CACHE_MERGED) { cnt[base + 2]++; return MAX(fill->ready, at); }
     cnt[base + 3]++;
 #if L2
-    way->ready = l2_request(machine, unit, which == L1_VERTEX ? C_L2_VERTEX_ACCESS : C_L2_NODE_ACCESS,
-                            addr, now, at);
+    const ulong ready = l2_request(machine, unit, which == L1_VERTEX ? C_L2_VERTEX_ACCESS : C_L2_NODE_ACCESS,
+                                   addr, now, at);
 #else
     const uint shift = which == L1_VERTEX ? L1V_SHIFT : L1N_SHIFT;
-    way->ready = memory_fill(machine, unit, addr & ~((1u << shift) - 1u), 1u << shift, now, at);
+    const ulong ready = memory_fill(machine, unit, addr & ~((1u << shift) - 1u), 1u << shift, now, at);
 #endif
-    return way->ready;
+    fill->ready = ready;
+    return ready;
 }
 
 #if TREELET_PREFETCH
@@ -202,13 +222,17 @@ ALWAYS_INLINE void prefetch_line(const Machine *machine, const Unit *unit, L1Cac
     uint evicted;
 #if TREELET_PREFETCH == 1
     const uint shift = which == L1_VERTEX ? L1V_SHIFT : L1N_SHIFT;
-    __global CacheWay *way = which == L1_VERTEX
-        ? cache_find(unit->l1_vertex, L1V_SETS, L1V_WAYS, addr >> shift, at, &out, &evicted)
-        : cache_find(unit->l1_node, L1N_SETS, L1N_WAYS, addr >> shift, at, &out, &evicted);
+    __global CacheWay *ways = which == L1_VERTEX ? unit->l1_vertex : unit->l1_node;
+    __global CacheFill *fills = which == L1_VERTEX ? unit->l1_vertex_fill : unit->l1_node_fill;
+    const uint i = which == L1_VERTEX
+        ? cache_find(ways, fills, L1V_SETS, L1V_WAYS, addr >> shift, at, now, &out, &evicted)
+        : cache_find(ways, fills, L1N_SETS, L1N_WAYS, addr >> shift, at, now, &out, &evicted);
 #else
     const uint shift = L2_SHIFT;
     const ulong served = l2_bank_at(machine, unit, addr, now, at);
-    __global CacheWay *way = cache_find(machine->l2, L2_SETS, L2_WAYS, addr >> shift, served, &out, &evicted);
+    __global CacheWay *ways = machine->l2;
+    __global CacheFill *fills = machine->l2_fill;
+    const uint i = cache_find(ways, fills, L2_SETS, L2_WAYS, addr >> shift, served, now, &out, &evicted);
 #endif
     const uint line = addr & ~((1u << shift) - 1u);
     COUNT(unit, PREFETCH_LINES)++;
@@ -217,13 +241,13 @@ ALWAYS_INLINE void prefetch_line(const Machine *machine, const Unit *unit, L1Cac
     if (evicted) COUNT(unit, PREFETCH_EVICTED)++;
     COUNT(unit, PREFETCH_FILLS)++;
 #if TREELET_PREFETCH == 1 && L2
-    way->ready = l2_request(machine, unit, C_L2_PREFETCH_ACCESS, line, now, at);
+    fills[i].ready = l2_request(machine, unit, C_L2_PREFETCH_ACCESS, line, now, at);
 #elif TREELET_PREFETCH == 1
-    way->ready = memory_fill(machine, unit, line, 1u << shift, now, at);
+    fills[i].ready = memory_fill(machine, unit, line, 1u << shift, now, at);
 #else
-    way->ready = memory_fill(machine, unit, line, 1u << shift, now, served + L2_LAT);
+    fills[i].ready = memory_fill(machine, unit, line, 1u << shift, now, served + L2_LAT);
 #endif
-    way->tag |= PREFETCHED;
+    ways[i].tag |= PREFETCHED;
 }
 
 /* Treelet prefetching: when `unit` switches to treelet t's queue at `now`, its IO unit streams

@@ -26,7 +26,8 @@ typedef struct { Ray ray; uint id; uint flags; uint spawn; uint pad; ulong cycle
 typedef struct { Hit hit; uint id; uint spawn; ulong cycle; } Result;                 /* 32 B */
 
 #define CACHE_EMPTY 0xFFFFFFFFu
-typedef struct { uint tag; uint age; ulong ready; } CacheWay;                        /* 16 B */
+typedef struct { uint tag; uint age; } CacheWay;                                      /* 8 B */
+typedef struct { ulong ready; } CacheFill;                                            /* 8 B */
 
 /* Thread flags. */
 #define TF_FETCHED 1u   /* the data of the next pass has arrived: no cache lookup */

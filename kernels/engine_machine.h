@@ -32,6 +32,7 @@
 typedef struct {
     __global const uchar *image;
     __global CacheWay *l2;
+    __global CacheFill *l2_fill;  /* beside each way of the L2, its fill's cycle */
     __global MemoryChannel *channels;
     __global ulong *shared_counters;  /* counters of no unit: stores into the input queue */
     __global UnitState *unit_regs;    /* every unit's registers (schedulers look at the others') */
@@ -69,6 +70,7 @@ typedef struct {
     __local ulong *counters;  /* a copy in local memory for the launch (engine_run) */
     __global ulong *latency_histogram;
     __global CacheWay *l1_node, *l1_vertex;
+    __global CacheFill *l1_node_fill, *l1_vertex_fill;
     __global EngineThread *threads;
     __global StackEntry *stacks;
     __global TreeletEntry *lane_stacks;  /* defer crossing: every ray's on-chip stack */

@@ -63,6 +63,12 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+51ade3cf325c": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "issue 16/16: a cache way is its tag and age, 8 B, its fill cycle kept beside it and read only "
+        "while the tag marks the fill in flight (kernels/engine_cache.h INFLIGHT, records.py CACHE_FILL): "
+        "every counter, cycle, channel's bytes, latency histogram and pixel of the 72-run dump identical, "
+        "and the reference matrix without a difference"),
     "0.1.0+b56316697bc2": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "review mend of 16/16: two comments corrected (a figure, a reference): every counter, cycle, "

@@ -22,7 +22,7 @@ from rtecl.accel.treelets import Treelets, partition
 from rtecl.device import Runtime
 from rtecl.engine import counters
 from rtecl.engine import records as R
-from rtecl.engine.config import PREFETCH_TARGETS, EngineConfig
+from rtecl.engine.config import CACHES, PREFETCH_TARGETS, EngineConfig
 from rtecl.engine.launches import Launches
 from rtecl.engine.limits import check_units_fit
 from rtecl.errors import InternalError
@@ -112,6 +112,8 @@ class Engine(Launches):
             sets, ways, _ = cfg.cache_geometry(c)
             rt.check_fits(sets * ways * R.CACHE_WAY.itemsize * (1 if c == "l2" else self.units),
                           f"the {c} cache ({c}_kb={getattr(cfg, c + '_kb')})")
+            rt.check_fits(sets * ways * R.CACHE_FILL.itemsize * (1 if c == "l2" else self.units),
+                          f"the {c} cache's fill cycles ({c}_kb={getattr(cfg, c + '_kb')})")
         # A kernel object of its own: its arguments are this engine's buffers, set once.
         self.kernel = rt.new_kernel("engine.cl", "engine_run", self._defines(event_capacity > 0))
         ctx = rt.context
@@ -123,7 +125,8 @@ class Engine(Launches):
         n_threads = cfg.threads * self.units
         self.d_threads = rt.to_device(np.zeros(n_threads, R.ENGINE_THREAD), "threads", True)
         self.d_stacks = rt.to_device(np.zeros(n_threads * self.stack_cap, R.STACK_ENTRY), "stacks", True)
-        self.d_caches = [rt.to_device(self._empty_cache(c), c, True) for c in ("l1_node", "l1_vertex", "l2")]
+        self.d_caches = [rt.to_device(self._empty_cache(c), c, True) for c in CACHES]
+        self.d_fills = [rt.to_device(self._cache_fills(c), f"{c} fill cycles", True) for c in CACHES]
         self.state = np.zeros(1, R.ENGINE_STATE)
         s = self.state[0]
         s["ring_slots"], s["capacity"], s["res_cap"] = self.ring_slots, cfg.queue_capacity, self.res_cap
@@ -161,7 +164,7 @@ class Engine(Launches):
         """The kernel's buffer arguments (set again only when the pool grows); the last
         argument, the cycle a launch ends at, is set per launch."""
         args = (self.d_image, self.d_ring, self.d_ring_loaded_at, self.d_results,
-                self.d_threads, self.d_stacks, *self.d_caches, self.d_state,
+                self.d_threads, self.d_stacks, *self.d_caches, *self.d_fills, self.d_state,
                 self.d_unit_regs, self.d_channels, self.d_counters, self.d_histogram,
                 self.d_events, self.d_event_count, np.uint32(self.event_capacity),
                 self.d_starts, self.d_queues, self.d_tournament, self.pool.d_records,
@@ -239,12 +242,20 @@ class Engine(Launches):
             d.update({f"{prefix}_SETS": sets, f"{prefix}_WAYS": ways, f"{prefix}_SHIFT": _log2(line)})
         return tuple((k, str(v)) for k, v in d.items()) + counters.defines() + R.enum_defines()
 
-    def _empty_cache(self, cache: str) -> np.ndarray:
+    def _cache_ways(self, cache: str) -> int:
+        """The ways of ``cache`` in its buffer: every unit's L1, the L2 (a placeholder without)."""
         sets, ways, _ = self.config.cache_geometry(cache)
         if cache == "l2":
-            n = sets * ways if self.config.l2 else 1
-        else:
-            n = sets * ways * self.units
+            return sets * ways if self.config.l2 else 1
+        return sets * ways * self.units
+
+    def _cache_fills(self, cache: str) -> np.ndarray:
+        """The fill cycles beside ``cache``'s ways (read only after a miss has set them)."""
+        return np.zeros(self._cache_ways(cache), R.CACHE_FILL)
+
+    def _empty_cache(self, cache: str) -> np.ndarray:
+        sets, ways, _ = self.config.cache_geometry(cache)
+        n = self._cache_ways(cache)
         c = np.zeros(n, R.CACHE_WAY)
         c["tag"] = R.CACHE_EMPTY
         c["age"] = ways - 1 - np.arange(n, dtype=np.uint32) % ways
@@ -264,8 +275,9 @@ class Engine(Launches):
         reused engine then counts exactly as on a new one); the bytes each channel moved stay
         counted."""
         q = self.rt.queue
-        for buf, c in zip(self.d_caches, ("l1_node", "l1_vertex", "l2")):
+        for buf, fills, c in zip(self.d_caches, self.d_fills, CACHES):
             cl.enqueue_copy(q, buf, self._empty_cache(c))
+            cl.enqueue_copy(q, fills, self._cache_fills(c))
         moved = self.channel_bytes()
         channels = self._idle_channels()
         channels["bytes"][:len(moved)] = moved

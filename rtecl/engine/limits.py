@@ -28,7 +28,8 @@ def check_units_fit(cfg: EngineConfig, rt: Runtime, stack_cap: int | None = None
     """Refuse more units than the device's memory holds, naming the option (before any work)."""
     stack_cap = stack_cap or cfg.stack_entries
     per_unit = (cfg.threads * (R.ENGINE_THREAD.itemsize + stack_cap * R.STACK_ENTRY.itemsize)
-                + sum(cfg.sets(c) * cfg.cache_geometry(c)[1] for c in ("l1_node", "l1_vertex")) * R.CACHE_WAY.itemsize
+                + sum(cfg.sets(c) * cfg.cache_geometry(c)[1] for c in ("l1_node", "l1_vertex"))
+                * (R.CACHE_WAY.itemsize + R.CACHE_FILL.itemsize)
                 + LATENCY_BINS * 8)
     need = per_unit * cfg.units
     have = min(rt.device.global_mem_size // 2, rt.device.max_mem_alloc_size)

@@ -22,11 +22,15 @@ from rtecl.queues import QUEUE_RAY, RESULT
 #: A stack entry of a 4-ray thread (36 B, SPEC §1.1): node ref, then near and far per ray.
 STACK_ENTRY = record_dtype([("ref", U4), ("near", F4, PACKET), ("far", F4, PACKET)], 36)
 
-#: One way of a cache set (16 B, on chip): the line number held (0xFFFFFFFF: empty), its age
-#: (its rank in the set by last use, 0 the most recent: a true LRU order; an empty set's ages
-#: are ways - 1 down to 0, so its ways fill in order) and the cycle its fill arrives (later
-#: than now: a miss in flight, which later requests for the line merge with).
-CACHE_WAY = record_dtype([("tag", U4), ("age", U4), ("ready", U8)], 16)
+#: One way of a cache set (8 B, on chip): the line number held (0xFFFFFFFF: empty), its tag's
+#: bit 30 set while the line's fill may still be in flight (kernels/engine_cache.h INFLIGHT), and
+#: its age (its rank in the set by last use, 0 the most recent: a true LRU order; an empty set's
+#: ages are ways - 1 down to 0, so its ways fill in order). What a lookup reads of every way.
+CACHE_WAY = record_dtype([("tag", U4), ("age", U4)], 8)
+#: Beside each way, the cycle its last fill arrives (later than now: a miss in flight, which later
+#: requests for the line merge with); read only while the way's tag says it may be in flight, so
+#: that the ways a lookup reads take half the host's memory they took with it.
+CACHE_FILL = record_dtype([("ready", U8)], 8)
 CACHE_EMPTY = 0xFFFFFFFF
 
 #: An engine thread of 4 rays (lanes) between launches. ``state``: a ThreadState; ``flags``
@@ -231,6 +235,7 @@ C_STRUCTS = {
     "Result": RESULT,
     "EngineStackEntry": STACK_ENTRY,
     "CacheWay": CACHE_WAY,
+    "CacheFill": CACHE_FILL,
     "EngineThread": ENGINE_THREAD,
     "EngineState": ENGINE_STATE,
     "UnitState": UNIT_STATE,
