@@ -7,7 +7,11 @@ them alike). Run through ``benchmarks/simulate.py --speed``:
 
 Per scene (512x512x16, B-KD tree): simulated rays per host second, medians of ``--repeat``, for
 tail and continuation x L2 off/on x treelets off/on x 1 and 8 units; each 8-unit row's ratio to
-the same row with one unit, each one-unit treelet row's to the same row without. Then the gates
+the same row with one unit, each one-unit treelet row's to the same row without. A ratio is
+paired: the four rows of a shader and L2 setting run in turn in every repeat (forwards, then
+backwards), and the ratio is the median over the repeats of the two rows' speeds in that repeat,
+seconds apart, so that the machine's speed, which drifts by a third over minutes on a shared
+virtual machine, cancels from it. Then the gates
 on the first scene (tail, L2 on, one unit: the faster runtime against 1 M, the other against
 0.8 M). With
 ``--traversal-spp N`` (default 4; 0 skips): each structure's cold build seconds and the
@@ -46,8 +50,22 @@ TREELET_GATE, UNITS_GATE = 0.75, 0.8
 STUDY_GATE_S, BUILD_GATE_S = 5 * 60, 2.0
 TRAVERSAL_GATE, TRAVERSAL_GATE_OTHER = 1.5, 1.0
 
-CONFIGS = [(sh, l2, tl, units) for units in (1, 8) for tl in (False, True)
-           for sh in ("tail", "continuation") for l2 in (False, True)]
+#: The table's groups (shader, L2), each of four rows (treelets, units) measured in turn.
+GROUPS = [(sh, l2) for sh in ("tail", "continuation") for l2 in (False, True)]
+ROWS = [(tl, units) for units in (1, 8) for tl in (False, True)]
+CONFIGS = [(sh, l2, tl, units) for sh, l2 in GROUPS for tl, units in ROWS]
+
+
+def ratio_base(key):
+    """The row a row's ratio is to: an 8-unit row's, the same with one unit; a one-unit treelet
+    row's, the same without; None for the rest."""
+    shader, l2, tl, units = key
+    return (shader, l2, tl, 1) if units > 1 else (shader, l2, False, 1) if tl else None
+
+
+def paired_ratio(records, base_records) -> float:
+    """The median over the repeats of a row's speed over its base row's in the same repeat."""
+    return statistics.median(a["sim_rays_per_host_s"] / b["sim_rays_per_host_s"] for a, b in zip(records, base_records))
 
 
 def verdict(value, gate):
@@ -66,43 +84,47 @@ def speed(names, rts, width, spp, repeat, study_time, bands=False, traversal_spp
         img = build(sc, "bkd", progress=True)
         print(f"\n{sc.name}: {sc.triangle_count:,} triangles, {width}x{width}x{spp}, B-KD tree; simulated rays per "
               f"host second (host s), median of {repeat}; ratio: an 8-unit row to the same row with 1 unit, "
-              f"a 1-unit treelet row to the same row without")
+              f"a 1-unit treelet row to the same row without, the median of the {repeat} repeats' ratios (the "
+              f"group's four rows run in turn in each repeat)")
         print(f"{'shader':13} {'L2':>3} {'treelets':>8} {'units':>5} "
               + " ".join(f"{h:>24} {'ratio':>5}" for h in heads))
-        speeds = {}
-        exact = {}
-        for shader, l2, tl, units in CONFIGS:
-            cfg = EngineConfig(l2=l2, treelets=tl, units=units)
-            for _, rt in rts:  # compile and warm up: not timed
-                simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfg,
-                         shader=shader)
-            runs = [[] for _ in rts]
-            for _ in range(repeat):
-                for i, (_, rt) in enumerate(rts):
-                    runs[i].append(simulate(sc, img, rt, cam, AOParams(spp=spp), cfg, shader=shader).record)
-            key = (shader, l2, tl, units)
-            exact[key] = runs[0]
-            speeds[key] = [statistics.median(r["sim_rays_per_host_s"] for r in rs) for rs in runs]
-            base = (shader, l2, tl, 1) if units > 1 else (shader, l2, False, 1) if tl else None
-            cells = []
-            for i, rs in enumerate(runs):
-                ratio = f"{speeds[key][i] / speeds[base][i]:.2f}x" if base else ""
-                cells.append(f"{speeds[key][i]:>11,.0f} ({statistics.median(r['host_s'] for r in rs):6.2f}) "
-                             f"{ratio:>5}")
-            print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if tl else 'off':>8} {units:>5} "
-                  + " ".join(f"{c:>30}" for c in cells), flush=True)
-        first = first or (sc, speeds)
+        speeds, ratios, exact = {}, {}, {}
+        for shader, l2 in GROUPS:
+            keys = [(shader, l2, tl, units) for tl, units in ROWS]
+            for key in keys:
+                for _, rt in rts:  # compile and warm up: not timed
+                    simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1),
+                             EngineConfig(l2=l2, treelets=key[2], units=key[3]), shader=shader)
+            runs = {key: [[] for _ in rts] for key in keys}
+            for rep in range(repeat):  # forwards, then backwards: a steady drift hits each row alike
+                for key in (keys if rep % 2 == 0 else keys[::-1]):
+                    cfg = EngineConfig(l2=l2, treelets=key[2], units=key[3])
+                    for i, (_, rt) in enumerate(rts):
+                        runs[key][i].append(simulate(sc, img, rt, cam, AOParams(spp=spp), cfg, shader=shader).record)
+            for key in keys:
+                exact[key] = runs[key][0]
+                speeds[key] = [statistics.median(r["sim_rays_per_host_s"] for r in rs) for rs in runs[key]]
+                base = ratio_base(key)
+                ratios[key] = [paired_ratio(runs[key][i], runs[base][i]) if base else None for i in range(len(rts))]
+                cells = []
+                for i, rs in enumerate(runs[key]):
+                    ratio = f"{ratios[key][i]:.2f}x" if base else ""
+                    cells.append(f"{speeds[key][i]:>11,.0f} ({statistics.median(r['host_s'] for r in rs):6.2f}) "
+                                 f"{ratio:>5}")
+                print(f"{shader:13} {'on' if l2 else 'off':>3} {'on' if key[2] else 'off':>8} {key[3]:>5} "
+                      + " ".join(f"{c:>30}" for c in cells), flush=True)
+        first = first or (sc, speeds, ratios)
         if bands:
             split_check(sc, img, rts[0][1], cam, AOParams(spp=spp), repeat, exact)
-    scene, speeds = first
+    scene, speeds, ratios = first
     base = ("tail", True, False, 1)
     order = sorted(range(len(rts)), key=lambda i: -speeds[base][i])
     print(f"\ngates on {scene.name} (tail, L2 on, B-KD tree):")
     for rank, i in enumerate(order):
         gate = RAYS_GATE if rank == 0 else RAYS_GATE_OTHER
         v = speeds[base][i]
-        tl = speeds[("tail", True, True, 1)][i] / v
-        u = [speeds[c[:3] + (8,)][i] / speeds[c[:3] + (1,)][i] for c in CONFIGS if c[3] == 1]
+        tl = ratios[("tail", True, True, 1)][i]
+        u = [ratios[c][i] for c in CONFIGS if c[3] == 8]
         print(f"  {heads[i]} ({'faster' if rank == 0 else 'other'} runtime): one unit {v:,.0f} rays/host s, "
               f"{verdict(v, gate)} ({gate:,}; goal {RAYS_GATE:,}: {v / RAYS_GATE:.2f}x); with treelets "
               f"{tl:.2f}x of it, {verdict(tl, TREELET_GATE)} ({TREELET_GATE}x); 8 units "
