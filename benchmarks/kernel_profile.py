@@ -1,10 +1,11 @@
 """The engine kernel's line profile, counted rather than sampled: one frame simulated under
 Valgrind's cachegrind on PoCL with line tables (``-g``), its instructions (Ir), first-level
-data-cache read misses (D1mr) and mispredicted conditional branches (Bcm) per kernel source line.
+data-cache read misses (D1mr) and mispredicted conditional branches (Bcm) per kernel source line,
+and its last-level data-cache misses (reads and writes, DLmr + DLmw) per ray.
 
     python benchmarks/kernel_profile.py [SCENE] [--size 128] [--spp 16] [--units 1] [--treelets]
                                         [--no-l2] [--shader tail|continuation] [--accel bkd]
-                                        [--top 30] [--keep FILE]
+                                        [--top 30] [--keep FILE] [--host-caches D1,LL]
 
 Why counted: on a shared 2-core virtual machine the same frame's wall time moved up to 40%
 between runs minutes apart, more than most kernel changes move it, while the instructions a
@@ -15,7 +16,10 @@ CPU its LLVM does not know): Valgrind shows the program a virtual CPU that it do
 
 Prints the kernel's instructions per simulated ray (compare two versions by it), its share by
 source file and its top lines. Valgrind (the Debian package ``valgrind``) must be installed.
-The frame runs about 100 times slower than natively: keep it small. PoCL inlines everything
+The frame runs about 100 times slower than natively: keep it small. Cachegrind models two data
+caches; ``--host-caches 48,1024`` makes them a core's own (first level 48 KiB 12-way, second
+1 MiB 16-way, as on Zen 5), so that its last-level misses are those that leave the core's L2
+(default: Valgrind's guess of the host's, whose last level is the shared L3). PoCL inlines everything
 into the kernel, so a line's count is that line's own, wherever it was inlined; line 0 is code
 the compiler attributes to no line (register moves and spills, mostly).
 """
@@ -70,10 +74,10 @@ def child(args) -> None:
     print(json.dumps({"rays": rec["rays"], "cycles": rec["cycles"], "device": rec["device"]}))
 
 
-def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter, collections.Counter]:
-    """Ir, D1mr and mispredicted conditional branches (Bcm) per (kernel source file, line) of a
-    cachegrind output file."""
-    ir, d1, bcm = collections.Counter(), collections.Counter(), collections.Counter()
+def kernel_lines(path: Path) -> tuple[collections.Counter, ...]:
+    """Ir, D1mr, mispredicted conditional branches (Bcm) and last-level data misses (DLmr +
+    DLmw) per (kernel source file, line) of a cachegrind output file."""
+    ir, d1, bcm, last = collections.Counter(), collections.Counter(), collections.Counter(), collections.Counter()
     events, where = [], None
     for line in path.read_text().splitlines():
         if line.startswith("events:"):
@@ -89,7 +93,8 @@ def kernel_lines(path: Path) -> tuple[collections.Counter, collections.Counter, 
             ir[key] += counts.get("Ir", 0)
             d1[key] += counts.get("D1mr", 0)
             bcm[key] += counts.get("Bcm", 0)
-    return ir, d1, bcm
+            last[key] += counts.get("DLmr", 0) + counts.get("DLmw", 0)
+    return ir, d1, bcm, last
 
 
 @functools.cache
@@ -121,6 +126,15 @@ def frame_arguments(ap: argparse.ArgumentParser, size: int, device: tuple[str, s
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
 
 
+def host_caches(text: str) -> list[str]:
+    """``--host-caches D1,LL`` (KiB) as cachegrind's cache options."""
+    try:
+        d1, last = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected two sizes in KiB, e.g. 48,1024") from None
+    return [f"--D1={d1 * 1024},12,64", f"--LL={last * 1024},16,64"]
+
+
 def frame_title(args, device: str) -> str:
     """The profiled frame in words."""
     return (f"{args.scene} {args.size}x{args.size}x{args.spp}, {args.accel}, {args.shader}, "
@@ -141,6 +155,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     frame_arguments(ap, size=128, device=("Portable", "PoCL's"))
     ap.add_argument("--keep", help="keep cachegrind's output file here")
+    ap.add_argument("--host-caches", type=host_caches, default=[],
+                    help="KiB of the first and last level data caches to model, e.g. 48,1024 (a Zen 5 core's "
+                         "L1 and L2; 12- and 16-way, 64 B lines)")
     args = ap.parse_args()
     if args.child:
         child(args)
@@ -152,7 +169,8 @@ def main() -> None:
     cmd = [sys.executable, __file__, "--child", *sys.argv[1:]]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep or Path(tmp) / "cachegrind.out")
-        counted = ["--tool=cachegrind", "--cache-sim=yes", "--branch-sim=yes", f"--cachegrind-out-file={out}"]
+        counted = ["--tool=cachegrind", "--cache-sim=yes", "--branch-sim=yes", *args.host_caches,
+                   f"--cachegrind-out-file={out}"]
         # A first run compiles the kernel for Valgrind's CPU into PoCL's cache, so that the
         # counted run's compile is a cache hit (compiler code is not kernel code either way).
         for tool in (["--tool=none"], counted):
@@ -161,14 +179,16 @@ def main() -> None:
                 said = [line for line in run.stderr.splitlines() if line and not line.startswith("==")]
                 sys.exit(f"kernel_profile: the frame failed under valgrind: {said[-1] if said else run.returncode}")
         frame = json.loads(run.stdout.strip().splitlines()[-1])
-        ir, d1, bcm = kernel_lines(out)
+        ir, d1, bcm, last = kernel_lines(out)
     total = sum(ir.values())
     if not total:
         sys.exit(f"kernel_profile: no kernel lines in the profile (device {frame['device']}: PoCL's is needed)")
     print(f"{frame_title(args, frame['device'])}: {frame['rays']:,} rays, {frame['cycles']:,} cycles")
     print(f"kernel: {total:,} instructions, {total / frame['rays']:,.0f} per ray, "
           f"{sum(d1.values()) / frame['rays']:.1f} first-level data-cache read misses and "
-          f"{sum(bcm.values()) / frame['rays']:.1f} mispredicted branches per ray (cachegrind's models)")
+          f"{sum(bcm.values()) / frame['rays']:.1f} mispredicted branches per ray, "
+          f"{sum(last.values()) / frame['rays']:.2f} last-level data misses per ray (cachegrind's models"
+          + (f": {', '.join(args.host_caches)}" if args.host_caches else "") + ")")
     print(by_file(ir))
     print(f"{'Ir':>6} {'D1mr/ray':>8} {'Bcm/ray':>7}  line")
     for (name, number), v in ir.most_common(args.top):

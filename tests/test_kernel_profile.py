@@ -26,19 +26,20 @@ def test_counts_per_kernel_line(tmp_path):
         "fl=.cache/pocl/kcache/tempfile_AbCdEf.cl",  # PoCL's copy, wherever its cache is
         "fn=_pocl_kernel_engine_run",
         "0 7 0 0 0 0 0 0 0 0 0 0 0 0",
-        "101 50 0 0 10 3 0 0 0 0 4 2 0 0",
+        "101 50 0 0 10 3 2 5 1 1 4 2 0 0",
         f"fl={cache}",
         "fn=_pocl_kernel_engine_run",
         "39 20 0 0 5 4 0 0 0 0 0 0 0 0",
-        "39 1 0 0 1 1 0 0 0 0 1 1 0 0",
+        "39 1 0 0 1 1 1 0 0 0 1 1 0 0",
         "fl=python3.11/ceval.c",
         "fn=_PyEval_EvalFrameDefault",
         "39 1000 0 0 100 90 0 0 0 0 9 9 0 0",
     ]) + "\n")
-    ir, d1, bcm = tool.kernel_lines(out)
+    ir, d1, bcm, last = tool.kernel_lines(out)
     assert dict(ir) == {("engine.cl", 0): 7, ("engine.cl", 100): 50, ("engine_cache.h", 39): 21}
     assert d1[("engine.cl", 100)] == 3 and d1[("engine_cache.h", 39)] == 5
     assert bcm[("engine.cl", 100)] == 2 and bcm[("engine_cache.h", 39)] == 1
+    assert last[("engine.cl", 100)] == 3 and last[("engine_cache.h", 39)] == 1 and not last[("engine.cl", 0)]
     assert tool.source_line("engine_cache.h", 39) == cache.read_text().splitlines()[38].strip()[:80]
 
 
