@@ -19,9 +19,9 @@ source file and its top lines. Valgrind (the Debian package ``valgrind``) must b
 The frame runs about 100 times slower than natively: keep it small. Cachegrind models two data
 caches; ``--host-caches 48,1024`` makes them a core's own (first level 48 KiB 12-way, second
 1 MiB 16-way, as on Zen 5), so that its last-level misses are those that leave the core's L2
-(default: Valgrind's guess of the host's, whose last level is the shared L3). PoCL inlines everything
-into the kernel, so a line's count is that line's own, wherever it was inlined; line 0 is code
-the compiler attributes to no line (register moves and spills, mostly).
+(default: Valgrind's guess of the host's, whose last level is the shared L3). PoCL inlines
+everything into the kernel, so a line's count is that line's own, wherever it was inlined; line
+0 is code the compiler attributes to no line (register moves and spills, mostly).
 """
 
 from __future__ import annotations

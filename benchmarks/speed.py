@@ -90,17 +90,18 @@ def speed(names, rts, width, spp, repeat, study_time, bands=False, traversal_spp
               + " ".join(f"{h:>24} {'ratio':>5}" for h in heads))
         speeds, ratios, exact = {}, {}, {}
         for shader, l2 in GROUPS:
-            keys = [(shader, l2, tl, units) for tl, units in ROWS]
+            cfgs = {(shader, l2, tl, units): EngineConfig(l2=l2, treelets=tl, units=units) for tl, units in ROWS}
+            keys = list(cfgs)
             for key in keys:
                 for _, rt in rts:  # compile and warm up: not timed
-                    simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1),
-                             EngineConfig(l2=l2, treelets=key[2], units=key[3]), shader=shader)
+                    simulate(sc, img, rt, dataclasses.replace(cam, width=16, height=16), AOParams(spp=1), cfgs[key],
+                             shader=shader)
             runs = {key: [[] for _ in rts] for key in keys}
             for rep in range(repeat):  # forwards, then backwards: a steady drift hits each row alike
                 for key in (keys if rep % 2 == 0 else keys[::-1]):
-                    cfg = EngineConfig(l2=l2, treelets=key[2], units=key[3])
                     for i, (_, rt) in enumerate(rts):
-                        runs[key][i].append(simulate(sc, img, rt, cam, AOParams(spp=spp), cfg, shader=shader).record)
+                        runs[key][i].append(simulate(sc, img, rt, cam, AOParams(spp=spp), cfgs[key],
+                                                     shader=shader).record)
             for key in keys:
                 exact[key] = runs[key][0]
                 speeds[key] = [statistics.median(r["sim_rays_per_host_s"] for r in rs) for rs in runs[key]]

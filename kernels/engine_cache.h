@@ -178,6 +178,18 @@ ALWAYS_INLINE uint port_cycles(uint requests)
 #endif
 }
 
+/* cache_find of the line holding byte `addr` in `unit`'s L1 `which`, for cycle `at`, made in
+ * cycle `now`; *ways, *fills: that cache's arrays, which the way's index is into. */
+ALWAYS_INLINE uint l1_find(const Unit *unit, L1Cache which, uint addr, ulong at, ulong now, CacheOutcome *outcome,
+                           uint *evicted, __global CacheWay **ways, __global CacheFill **fills)
+{
+    *ways = which == L1_VERTEX ? unit->l1_vertex : unit->l1_node;
+    *fills = which == L1_VERTEX ? unit->l1_vertex_fill : unit->l1_node_fill;
+    return which == L1_VERTEX
+        ? cache_find(*ways, *fills, L1V_SETS, L1V_WAYS, addr >> L1V_SHIFT, at, now, outcome, evicted)
+        : cache_find(*ways, *fills, L1N_SETS, L1N_WAYS, addr >> L1N_SHIFT, at, now, outcome, evicted);
+}
+
 /* The k-th line request of a pass of `unit` issued at `now`, for the line of an L1 holding
  * byte `addr`: the cycle the line is there (the cycle the L1 accepts the request, on a hit).
  * A miss goes to the L2 when there is one, else to main memory, one L1 line. */
@@ -191,11 +203,11 @@ ALWAYS_INLINE ulong l1_request(const Machine *machine, const Unit *unit, L1Cache
     record_event(machine, which == L1_VERTEX ? EVENT_L1_VERTEX : EVENT_L1_NODE, addr);
     CacheOutcome out;
     uint evicted;
-    const uint i = which == L1_VERTEX
-        ? cache_find(unit->l1_vertex, unit->l1_vertex_fill, L1V_SETS, L1V_WAYS, addr >> L1V_SHIFT, at, now, &out, &evicted)
-        : cache_find(unit->l1_node, unit->l1_node_fill, L1N_SETS, L1N_WAYS, addr >> L1N_SHIFT, at, now, &out, &evicted);
-    __global CacheFill *fill = (which == L1_VERTEX ? unit->l1_vertex_fill : unit->l1_node_fill) + i;
-    prefetch_track(unit, (which == L1_VERTEX ? unit->l1_vertex : unit->l1_node) + i, out, evicted);
+    __global CacheWay *ways;
+    __global CacheFill *fills;
+    const uint i = l1_find(unit, which, addr, at, now, &out, &evicted, &ways, &fills);
+    __global CacheFill *fill = fills + i;
+    prefetch_track(unit, ways + i, out, evicted);
     if (out == CACHE_HIT) { cnt[base + 1]++; return at; }
     if (out == CACHE_MERGED) { cnt[base + 2]++; return MAX(fill->ready, at); }
     cnt[base + 3]++;
@@ -222,11 +234,9 @@ ALWAYS_INLINE void prefetch_line(const Machine *machine, const Unit *unit, L1Cac
     uint evicted;
 #if TREELET_PREFETCH == 1
     const uint shift = which == L1_VERTEX ? L1V_SHIFT : L1N_SHIFT;
-    __global CacheWay *ways = which == L1_VERTEX ? unit->l1_vertex : unit->l1_node;
-    __global CacheFill *fills = which == L1_VERTEX ? unit->l1_vertex_fill : unit->l1_node_fill;
-    const uint i = which == L1_VERTEX
-        ? cache_find(ways, fills, L1V_SETS, L1V_WAYS, addr >> shift, at, now, &out, &evicted)
-        : cache_find(ways, fills, L1N_SETS, L1N_WAYS, addr >> shift, at, now, &out, &evicted);
+    __global CacheWay *ways;
+    __global CacheFill *fills;
+    const uint i = l1_find(unit, which, addr, at, now, &out, &evicted, &ways, &fills);
 #else
     const uint shift = L2_SHIFT;
     const ulong served = l2_bank_at(machine, unit, addr, now, at);

@@ -63,6 +63,11 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+19cff97d6711": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "review mend of 16/16: one L1 lookup (kernels/engine_cache.h l1_find) for demand requests and "
+        "prefetches, the fill cycles no longer reset (written at a miss before any read): every counter, "
+        "cycle, channel's bytes, latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+51ade3cf325c": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "issue 16/16: a cache way is its tag and age, 8 B, its fill cycle kept beside it and read only "

@@ -109,10 +109,9 @@ class Engine(Launches):
         rt.check_fits(self.ring_slots * Q.QUEUE_RAY.itemsize,
                       f"the engine's input queue (queue_capacity={cfg.queue_capacity})")
         for c in ("l1_node", "l1_vertex") + (("l2",) if cfg.l2 else ()):
-            sets, ways, _ = cfg.cache_geometry(c)
-            rt.check_fits(sets * ways * R.CACHE_WAY.itemsize * (1 if c == "l2" else self.units),
+            rt.check_fits(self._cache_ways(c) * R.CACHE_WAY.itemsize,
                           f"the {c} cache ({c}_kb={getattr(cfg, c + '_kb')})")
-            rt.check_fits(sets * ways * R.CACHE_FILL.itemsize * (1 if c == "l2" else self.units),
+            rt.check_fits(self._cache_ways(c) * R.CACHE_FILL.itemsize,
                           f"the {c} cache's fill cycles ({c}_kb={getattr(cfg, c + '_kb')})")
         # A kernel object of its own: its arguments are this engine's buffers, set once.
         self.kernel = rt.new_kernel("engine.cl", "engine_run", self._defines(event_capacity > 0))
@@ -126,7 +125,10 @@ class Engine(Launches):
         self.d_threads = rt.to_device(np.zeros(n_threads, R.ENGINE_THREAD), "threads", True)
         self.d_stacks = rt.to_device(np.zeros(n_threads * self.stack_cap, R.STACK_ENTRY), "stacks", True)
         self.d_caches = [rt.to_device(self._empty_cache(c), c, True) for c in CACHES]
-        self.d_fills = [rt.to_device(self._cache_fills(c), f"{c} fill cycles", True) for c in CACHES]
+        # A way's fill cycle is written at its miss, before any lookup can read it: the fill
+        # cycles start (and, unlike the ways, stay after reset_memory) as they are.
+        self.d_fills = [rt.to_device(np.zeros(self._cache_ways(c), R.CACHE_FILL), f"{c} fill cycles", True)
+                        for c in CACHES]
         self.state = np.zeros(1, R.ENGINE_STATE)
         s = self.state[0]
         s["ring_slots"], s["capacity"], s["res_cap"] = self.ring_slots, cfg.queue_capacity, self.res_cap
@@ -249,10 +251,6 @@ class Engine(Launches):
             return sets * ways if self.config.l2 else 1
         return sets * ways * self.units
 
-    def _cache_fills(self, cache: str) -> np.ndarray:
-        """The fill cycles beside ``cache``'s ways (read only after a miss has set them)."""
-        return np.zeros(self._cache_ways(cache), R.CACHE_FILL)
-
     def _empty_cache(self, cache: str) -> np.ndarray:
         sets, ways, _ = self.config.cache_geometry(cache)
         n = self._cache_ways(cache)
@@ -275,9 +273,8 @@ class Engine(Launches):
         reused engine then counts exactly as on a new one); the bytes each channel moved stay
         counted."""
         q = self.rt.queue
-        for buf, fills, c in zip(self.d_caches, self.d_fills, CACHES):
+        for buf, c in zip(self.d_caches, CACHES):
             cl.enqueue_copy(q, buf, self._empty_cache(c))
-            cl.enqueue_copy(q, fills, self._cache_fills(c))
         moved = self.channel_bytes()
         channels = self._idle_channels()
         channels["bytes"][:len(moved)] = moved
