@@ -66,3 +66,16 @@ def test_samples_per_kernel_line():
     assert total == 8
     assert dict(lines) == {("engine.cl", 119): 2, ("engine.cl", 0): 1, ("engine_threads.h", 59): 1,
                            ("engine_threads.h", 60): 2}
+
+
+def test_trace_kernel_lines():
+    """The functional kernel's table (``--trace``) names its main source by another number; a
+    header's rows keep the header's name."""
+    tool = load_tool("intel_profile")
+    decoded = "\n".join([
+        "./2:[++]",
+        "2                                             78               0x40               x",
+        f"{ROOT / 'kernels' / 'bvh4.h'}:",
+        "bvh4.h                                        24               0x80               x",
+    ])
+    assert tool.line_table(decoded, "trace.cl") == [(0x40, ("trace.cl", 78)), (0x80, ("bvh4.h", 24))]
