@@ -154,7 +154,8 @@ def main() -> None:
     frame_arguments(ap, size=256, device=("Intel", "Intel's CPU runtime"))
     ap.add_argument("--seconds", type=float, default=30, help="seconds to sample (default 30)")
     ap.add_argument("--trace", action="store_true",
-                    help="the functional kernel (trace.cl, any hit) on the frame's AO rays instead of the engine")
+                    help="the functional kernel (trace.cl, any hit) on the frame's AO rays on --accel, instead of the "
+                         "engine (whose options --units, --treelets, --no-l2 and --shader it ignores)")
     ap.add_argument("--obj", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -163,7 +164,7 @@ def main() -> None:
     for tool in ("perf", "objdump"):
         if not shutil.which(tool):
             sys.exit(f"intel_profile: {tool} not found (Debian: linux-perf, binutils)")
-    main = "trace.cl" if args.trace else "engine.cl"
+    source = "trace.cl" if args.trace else "engine.cl"
     env = dict(os.environ, RTECL_KERNEL_OPTIONS=(os.environ.get("RTECL_KERNEL_OPTIONS", "") + " -g").strip())
     with tempfile.TemporaryDirectory() as tmp:
         obj, data = Path(tmp) / "kernel.obj", Path(tmp) / "perf.data"
@@ -183,7 +184,7 @@ def main() -> None:
         script = subprocess.run(["perf", "script", "-i", str(data), "-F", "ip"], capture_output=True, text=True)
         ips = (int(x, 16) for x in script.stdout.split())
         decoded = subprocess.run(["objdump", "--dwarf=decodedline", str(obj)], capture_output=True, text=True).stdout
-        lines, total = attribute(ips, where["base"], where["size"], line_table(decoded, main))
+        lines, total = attribute(ips, where["base"], where["size"], line_table(decoded, source))
     inside = sum(lines.values())
     if not inside:
         sys.exit("intel_profile: no sample in the kernel")
