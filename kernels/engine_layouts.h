@@ -26,6 +26,8 @@ typedef struct { Ray ray; uint id; uint flags; uint spawn; uint pad; ulong cycle
 typedef struct { Hit hit; uint id; uint spawn; ulong cycle; } Result;                 /* 32 B */
 
 #define CACHE_EMPTY 0xFFFFFFFFu
+/* The tag first: cache_find4 (engine_cache.h) reads a 4-way set as one uint8, its ways' tags the
+ * even lanes and their ages the odd ones. */
 typedef struct { uint tag; uint age; } CacheWay;                                      /* 8 B */
 typedef struct { ulong ready; } CacheFill;                                            /* 8 B */
 
