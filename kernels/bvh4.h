@@ -8,14 +8,14 @@
 
 typedef Bvh4Node AccelNode;
 
-ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
-                      float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
+ALWAYS_INLINE uint wide_node(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint ref,
+                             const float near[PACKET], const float far[PACKET], Lanes cn[PACKET],
+                             Lanes cf[PACKET])
 {
-    __global const Bvh4Node *n = IMAGE_NODE(Bvh4Node, image, *ref);
+    __global const Bvh4Node *n = IMAGE_NODE(Bvh4Node, image, ref);
     /* Rows are 16 B aligned (112 B nodes in a 64 B aligned section): plain vector loads, which
      * PoCL inlines (it calls vload4 out of line). */
     __global const float4 *lo = (__global const float4 *)n->lo, *hi = (__global const float4 *)n->hi;
-    Lanes cn[PACKET], cf[PACKET];
     for (int i = 0; i < PACKET; ++i) {
         float4 tn = (float4)(near[i]), tf = (float4)(INFINITY);
 #pragma unroll
@@ -28,11 +28,21 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
         cn[i].v = tn;
         cf[i].v = MIN((float4)(far[i]), grow_far4(tf));
     }
-    union { uint4 v; uint s[4]; } refs;
-    refs.v = *(__global const uint4 *)n->child;
     /* An empty slot (ref 0: the root is no child) is masked out: its box +inf..+inf would give
      * a ray of infinite length the interval [+inf, +inf]. */
-    return wide_children(cn, cf, wide_entered(cn, cf, refs.v != 0u), refs.s, ref, near, far, pushed);
+    return wide_entered(cn, cf, *(__global const uint4 *)n->child != 0u);
+}
+
+ALWAYS_INLINE void wide_refs(__global const uchar *image, uint ref, uint entered, uint refs[4])
+{
+    union { uint4 v; uint s[4]; } r;  /* one vector load for all four */
+    r.v = *(__global const uint4 *)IMAGE_NODE(Bvh4Node, image, ref)->child;
+    for (int c = 0; c < 4; ++c) refs[c] = r.s[c];
+}
+
+ALWAYS_INLINE uint wide_child_ref(__global const uchar *image, uint ref, int c)
+{
+    return IMAGE_NODE(Bvh4Node, image, ref)->child[c];
 }
 
 #endif

@@ -20,11 +20,11 @@ ALWAYS_INLINE uint cwbvh_child_ref(__global const CwbvhNode *n, int c)
     return (meta >> 5) == 2u ? MAKE_REF(REF_INSTANCE, first) : MAKE_LEAF_RANGE(first, popcount(meta >> 5));
 }
 
-ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
-                      float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
+ALWAYS_INLINE uint wide_node(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint ref,
+                             const float near[PACKET], const float far[PACKET], Lanes cn[PACKET],
+                             Lanes cf[PACKET])
 {
-    __global const CwbvhNode *n = IMAGE_NODE(CwbvhNode, image, *ref);
-    Lanes cn[PACKET], cf[PACKET];
+    __global const CwbvhNode *n = IMAGE_NODE(CwbvhNode, image, ref);
     for (int i = 0; i < PACKET; ++i) {
         float8 tn = (float8)(near[i]), tf = (float8)(INFINITY);
 #pragma unroll
@@ -41,11 +41,20 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
         cn[i].v = tn;
         cf[i].v = MIN((float8)(far[i]), grow_far8(tf));
     }
-    /* Empty slots (meta 0) are masked out; refs of the entered children only (no other is read). */
-    const uint entered = wide_entered(cn, cf, convert_int8(*(__global const uchar8 *)n->meta) != 0);
-    uint refs[8];
-    for (uint e = entered; e; e &= e - 1u) refs[__builtin_ctz(e)] = cwbvh_child_ref(n, __builtin_ctz(e));
-    return wide_children(cn, cf, entered, refs, ref, near, far, pushed);
+    /* Empty slots (meta 0) are masked out. */
+    return wide_entered(cn, cf, convert_int8(*(__global const uchar8 *)n->meta) != 0);
+}
+
+ALWAYS_INLINE uint wide_child_ref(__global const uchar *image, uint ref, int c)
+{
+    return cwbvh_child_ref(IMAGE_NODE(CwbvhNode, image, ref), c);
+}
+
+/* Refs of the entered children only (no other is read). */
+ALWAYS_INLINE void wide_refs(__global const uchar *image, uint ref, uint entered, uint refs[8])
+{
+    __global const CwbvhNode *n = IMAGE_NODE(CwbvhNode, image, ref);
+    for (; entered; entered &= entered - 1u) refs[__builtin_ctz(entered)] = cwbvh_child_ref(n, __builtin_ctz(entered));
 }
 
 #endif

@@ -12,13 +12,16 @@
  * instructions (callgrind). */
 #define WIDE_ORDERED 0
 #endif
-#include "trav.h"
-#include "accel.h"
-#include "vertices.h"
 /* 0: the image has no instances (a flat image), so the two-level paths are left out. */
 #ifndef INSTANCES
 #define INSTANCES 1
 #endif
+#include "trav.h"
+#include "accel.h"
+#include "vertices.h"
+/* Any hit on a wide structure: the stack holds frames of nodes (wide.h WideFrame), STACK_SIZE of
+ * them, rather than entries of children. */
+#define WIDE_FRAMES (ANY_HIT && ACCEL_MAX_CHILDREN > 2)
 
 #ifndef VEC_TYPE_HINT
 #define VEC_TYPE_HINT 0
@@ -65,7 +68,11 @@ __kernel TRACE_ATTRIBUTES void trace(__global const uchar *image, __global const
         near[i] = real ? r.tmin : 1.0f;
         far[i] = real ? r.tmax : 0.0f;
     }
+#if WIDE_FRAMES
+    WideFrame frames[STACK_SIZE + 1];  /* the last: the node in test when the stack is full */
+#else
     StackEntry stack[STACK_SIZE];
+#endif
     int sp = 0;
     uint st = 0u;
     uint ref = accel_root(image, p, near, far);
@@ -73,8 +80,20 @@ __kernel TRACE_ATTRIBUTES void trace(__global const uchar *image, __global const
     while (live) {
         int go = 0;  /* a child to go on with; else pop the stack */
         if (REF_KIND(ref) == REF_INNER) {
-            StackEntry pushed[ACCEL_MAX_CHILDREN - 1];
             for (int i = 0; i < PACKET; ++i) c[i].nodes += near[i] <= far[i];
+#if WIDE_FRAMES
+            /* The node's frame is written on top of the stack and kept there if, its first
+             * child taken, it has children left. */
+            WideFrame *fr = &frames[sp];
+            fr->todo = wide_node(image, p, ref, near, far, fr->n, fr->f);
+            if (fr->todo) {
+                fr->node = ref;
+                frame_next(image, fr, best_t, &ref, near, far);
+                if (fr->todo && ++sp > STACK_SIZE) { st = 1u; break; }
+                go = 1;
+            }
+#else
+            StackEntry pushed[ACCEL_MAX_CHILDREN - 1];
             const int n_children = accel_step(image, p, &ref, near, far, pushed);
             if (sp + MAX(n_children - 1, 0) > STACK_SIZE) { st = 1u; break; }
             /* Field by field: a whole-struct copy reads 8 B words that were just written as
@@ -83,12 +102,17 @@ __kernel TRACE_ATTRIBUTES void trace(__global const uchar *image, __global const
                 load_entry(pushed[k].ref, pushed[k].near, pushed[k].far,
                            &stack[sp].ref, stack[sp].near, stack[sp].far);
             go = n_children > 0;
+#endif
 #if INSTANCES
         } else if (REF_KIND(ref) == REF_INSTANCE) {
             /* Two-level: go on in the bottom tree with the rays in object space. */
             __global const Instance *inst = image_instance(image, REF_INDEX(ref));
             if (sp == STACK_SIZE) { st = 1u; break; }
+#if WIDE_FRAMES
+            frame_exit(&frames[sp++]);
+#else
             stack[sp++] = exit_entry();
+#endif
             for (int i = 0; i < PACKET; ++i) p[i] = ray_prepare(instance_ray(inst, world[i]));
             prim_base = inst->prim_base;
             ref = inst->root;
@@ -125,7 +149,11 @@ __kernel TRACE_ATTRIBUTES void trace(__global const uchar *image, __global const
             }
             if (done) break;
         }
+#if WIDE_FRAMES
+        if (!go) live = frame_pop(image, frames, &sp, best_t, &ref, near, far);
+#else
         if (!go) live = stack_pop(stack, &sp, best_t, &ref, near, far);
+#endif
     }
     for (int i = 0; i < PACKET; ++i) {
         if (base + i >= n) break;

@@ -25,19 +25,22 @@ ALWAYS_INLINE int triangle_test(RAY_PRE_SPACE const RayPre *p, __global const fl
     float W = bx * ay - by * ax;
 #ifdef cl_khr_fp64
     /* An edge function of exactly zero is where float rounding could open a crack. */
-    if (U == 0.0f || V == 0.0f || W == 0.0f) {
+    if ((U == 0.0f) | (V == 0.0f) | (W == 0.0f)) {
         U = (float)((double)cx * (double)by - (double)cy * (double)bx);
         V = (float)((double)ax * (double)cy - (double)ay * (double)cx);
         W = (float)((double)bx * (double)ay - (double)by * (double)ax);
     }
 #endif
-    if ((U < 0.0f || V < 0.0f || W < 0.0f) && (U > 0.0f || V > 0.0f || W > 0.0f)) return 0;
+    /* The comparisons joined bitwise, one branch each test: with || and && Intel's compiler
+     * branched on every comparison, and which edge functions are negative is as random as the
+     * rays (the AO kernel 1.07x on bvh4 and cwbvh, Conference, interleaved pairs). */
+    if (((U < 0.0f) | (V < 0.0f) | (W < 0.0f)) & ((U > 0.0f) | (V > 0.0f) | (W > 0.0f))) return 0;
     float det = U + V + W;
     if (det == 0.0f) return 0;
     float T = U * (p->sz * Az) + V * (p->sz * Bz) + W * (p->sz * Cz);
     float rcp = 1.0f / det;
     float th = T * rcp;
-    if (!(th >= tmin && th <= tmax)) return 0;
+    if (!((th >= tmin) & (th <= tmax))) return 0;
     *t = th;
     *u = V * rcp;
     *v = W * rcp;

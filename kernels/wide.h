@@ -31,22 +31,23 @@ ALWAYS_INLINE void accel_leaf(uint ref, uint *first, uint *count)
 #if ACCEL_MAX_CHILDREN == 4
 typedef float4 lanes_t;
 typedef int4 lanes_mask_t;
-#define LANE_BITS ((int4)(1, 2, 4, 8))
 #else
 typedef float8 lanes_t;
 typedef int8 lanes_mask_t;
-#define LANE_BITS ((int8)(1, 2, 4, 8, 16, 32, 64, 128))
 #endif
 typedef union { lanes_t v; float s[ACCEL_MAX_CHILDREN]; } Lanes;
 
-/* A bit per lane where a vector comparison (-1: true) holds. */
+/* A bit per lane where a vector comparison (-1: true) holds: the lanes as bytes (0 or 0xff, lane 0
+ * lowest on a little-endian device), each masked to its own bit and summed into the top byte by
+ * one multiply (no carries: the bits differ). Intel's compiler makes it a mask-to-bytes move, a
+ * multiply and a shift, where OR-ing the lanes' bits together took a shuffle and an OR a halving
+ * (the AO kernel 1.04x on bvh4, 1.08x on cwbvh, Conference, interleaved pairs). */
 ALWAYS_INLINE uint lane_bits(lanes_mask_t m)
 {
-    const lanes_mask_t b = m & LANE_BITS;
 #if ACCEL_MAX_CHILDREN == 4
-    return (uint)((b.s0 | b.s1) | (b.s2 | b.s3));
+    return ((as_uint(convert_char4(m)) & 0x08040201u) * 0x01010101u) >> 24;
 #else
-    return (uint)(((b.s0 | b.s1) | (b.s2 | b.s3)) | ((b.s4 | b.s5) | (b.s6 | b.s7)));
+    return (uint)(((as_ulong(convert_char8(m)) & 0x8040201008040201ul) * 0x0101010101010101ul) >> 56);
 #endif
 }
 
@@ -123,5 +124,84 @@ ALWAYS_INLINE int wide_children(const Lanes cn[PACKET], const Lanes cf[PACKET], 
     if (entered) wide_take(__builtin_ctz(entered), refs, cn, cf, ref, near, far);
     return n;
 }
+
+/* What each wide structure defines after including this header (bvh4.h, cwbvh.h): its node test,
+ * inner node ref's children and every ray's interval in each (cn, cf), returning the children
+ * some ray enters, a bit per slot; */
+ALWAYS_INLINE uint wide_node(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint ref,
+                             const float near[PACKET], const float far[PACKET], Lanes cn[PACKET],
+                             Lanes cf[PACKET]);
+/* child slot c's ref (the any-hit walk reads only those it takes); */
+ALWAYS_INLINE uint wide_child_ref(__global const uchar *image, uint ref, int c);
+/* and refs[c] for every child c in `entered` (other slots may be left as they were). */
+ALWAYS_INLINE void wide_refs(__global const uchar *image, uint ref, uint entered, uint refs[ACCEL_MAX_CHILDREN]);
+
+/* trav.h's step: the node test, then its children handed over by wide_children. */
+ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const RayPre p[PACKET], uint *ref,
+                      float near[PACKET], float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
+{
+    Lanes cn[PACKET], cf[PACKET];
+    const uint entered = wide_node(image, p, *ref, near, far, cn, cf);
+    uint refs[ACCEL_MAX_CHILDREN];
+    wide_refs(image, *ref, entered, refs);
+    return wide_children(cn, cf, entered, refs, ref, near, far, pushed);
+}
+
+#if !WIDE_ORDERED
+/* The any-hit walk's stack (trace.cl): a frame per node whose children are not all taken yet,
+ * holding the node's ref, the intervals its test left and the children still to visit (`todo`,
+ * a bit per slot). Children are taken highest slot first, the order wide_children's stack gives,
+ * so the walk, its counts and its hits are the same as through accel_step; but a node costs one
+ * frame written whole, where it cost a stack entry copied out of the lanes per child pushed, and
+ * only the refs of the children taken are read (AO kernel, Conference, interleaved pairs: bvh4
+ * 1.05x, cwbvh 1.07x; 1.10x with the refs read as taken). */
+typedef struct { Lanes n[PACKET]; Lanes f[PACKET]; uint node, todo; } WideFrame;
+
+/* The next child of frame fr (the highest slot to visit) as *ref, near, far, its far ends
+ * clipped to the rays' hits; returns whether some ray still enters it. */
+ALWAYS_INLINE int frame_next(__global const uchar *image, WideFrame *fr, const float best_t[PACKET],
+                             uint *ref, float near[PACKET], float far[PACKET])
+{
+    const int c = 31 - clz(fr->todo);
+    fr->todo &= ~(1u << c);
+#if INSTANCES
+    *ref = REF_KIND(fr->node) == REF_INNER ? wide_child_ref(image, fr->node, c) : fr->node;  /* frame_exit */
+#else
+    *ref = wide_child_ref(image, fr->node, c);
+#endif
+    for (int i = 0; i < PACKET; ++i) {
+        near[i] = fr->n[i].s[c];
+        far[i] = far_to_hit(fr->f[i].s[c], best_t[i]);
+    }
+    return packet_active(near, far);
+}
+
+/* Take the next child some ray still enters from the frames on top of the stack (frames[*sp - 1]
+ * down), popping those left with none: trav.h's stack_pop for frames. Returns 0 when the stack is
+ * empty: the walk is done. */
+ALWAYS_INLINE int frame_pop(__global const uchar *image, WideFrame *frames, int *sp, const float best_t[PACKET],
+                            uint *ref, float near[PACKET], float far[PACKET])
+{
+    while (*sp > 0) {
+        WideFrame *fr = &frames[*sp - 1];
+        const int some = frame_next(image, fr, best_t, ref, near, far);
+        *sp -= fr->todo == 0u;
+        if (some) return 1;
+    }
+    return 0;
+}
+
+/* A frame of one child, trav.h's exit_entry (a bottom tree's end; always active). */
+ALWAYS_INLINE void frame_exit(WideFrame *fr)
+{
+    const StackEntry e = exit_entry();
+    fr->todo = 1u;
+    fr->node = e.ref;
+    for (int i = 0; i < PACKET; ++i) {
+        fr->n[i].s[0] = e.near[i];
+        fr->f[i].s[0] = e.far[i];
+    }
+}
+#endif
 
 #endif

@@ -98,8 +98,9 @@ class Tracer:
         self.packet = packet
         depth = int(image.header["max_depth"])
         # Functional kernels are references, not the hardware: by default their stack holds the
-        # deepest path (a node pushes all its children but one), so they never overflow; the
-        # engine has the spec's 32 entries.
+        # deepest path (a node pushes all its children but one; the wide structures' any-hit walk
+        # keeps a frame a node instead, kernels/wide.h, and needs fewer), so they never overflow;
+        # the engine has the spec's 32 entries.
         deepest = (L.MAX_CHILDREN[image.layout] - 1) * depth + 1
         self.stack_size = stack_size or max(32, -(-deepest // 8) * 8)
         self.buffer = rt.to_device(image.to_bytes(), f"the {image.layout.name} image")

@@ -221,6 +221,21 @@ def test_stack_overflow_is_reported(rt):
         Tracer(build(sc, "bkd"), rt, stack_size=1).trace(rays)
 
 
+@pytest.mark.parametrize("accel", ["bvh4", "cwbvh"])
+def test_any_hit_stack_holds_a_frame_per_node(rt, accel):
+    """The wide structures' any-hit walk keeps a frame per node with children left (wide.h):
+    a stack of the tree's depth never overflows where the children's entries could fill it up
+    to (width - 1) x depth, and one frame overflows as soon as a node leaves a child."""
+    sc = soup(2000, 4)
+    rays = random_rays(2000, -1.2, 1.2, np.random.default_rng(1))
+    img = build(sc, accel)
+    depth = int(img.header["max_depth"])
+    res = Tracer(img, rt, stack_size=depth).trace(rays, any_hit=True)
+    np.testing.assert_array_equal(res.hit, brute_force(sc, rays)[1] >= 0)
+    with pytest.raises(StackOverflowError, match=r"ray \d+: traversal stack overflow \(1 entries"):
+        Tracer(img, rt, stack_size=1).trace(rays, any_hit=True)
+
+
 @pytest.mark.parametrize(
     "mutate, message",
     [
