@@ -154,7 +154,7 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
  * so the walk, its counts and its hits are the same as through accel_step; but a node costs one
  * frame written whole, where it cost a stack entry copied out of the lanes per child pushed, and
  * only the refs of the children taken are read (AO kernel, Conference, interleaved pairs: bvh4
- * 1.05x, cwbvh 1.07x; 1.10x with the refs read as taken). */
+ * 1.05x, cwbvh 1.05-1.07x; 1.08x and 1.10x with the refs read as taken). */
 typedef struct { Lanes n[PACKET]; Lanes f[PACKET]; uint node, todo; } WideFrame;
 
 /* The next child of frame fr (the highest slot to visit) as *ref, near, far, its far ends

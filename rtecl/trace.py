@@ -157,8 +157,10 @@ class Tracer:
             seconds += (ev.profile.end - ev.profile.start) * 1e-9
         if status.any():
             i = int(np.flatnonzero(status)[0]) * pk
+            # The wide BVHs' any-hit walk stacks a frame per node (kernels/wide.h WideFrame).
+            unit = "frames" if any_hit and L.MAX_CHILDREN[self.image.layout] > 2 else "entries"
             raise StackOverflowError(
-                f"ray {i}: traversal stack overflow ({self.stack_size} entries; the "
+                f"ray {i}: traversal stack overflow ({self.stack_size} {unit}; the "
                 f"{self.image.layout.name} tree is {int(self.image.header['max_depth'])} levels deep"
                 + (f"; in the packet of rays {i}..{i + pk - 1})" if pk > 1 else ")")
             )
