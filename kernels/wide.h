@@ -6,8 +6,9 @@
 #define RTECL_WIDE_H
 #include "trav.h"
 
-/* 1: a node's children are entered nearest first (the step interface of trav.h); 0: in slot
- * order, for the functional any-hit kernel (trace.cl), where order only costs time. */
+/* 1: a node's children are entered nearest first (the step interface of trav.h, accel_step);
+ * 0: in slot order through the frames below, for the functional any-hit kernel (trace.cl), where
+ * order only costs time. */
 #ifndef WIDE_ORDERED
 #define WIDE_ORDERED 1
 #endif
@@ -70,11 +71,6 @@ ALWAYS_INLINE float wide_key(const Lanes cn[PACKET], const Lanes cf[PACKET], int
     return k;
 }
 
-/* The step's outputs from the children's intervals and refs (by slot) and the children
- * `entered` (wide_entered): the nearest becomes *ref, near, far, the others go to
- * pushed[0 .. n-2] farthest first, so the nearest but one is popped next; returns n. Equal
- * distances keep slot order. Without WIDE_ORDERED the children go in slot order, the last one
- * entered. */
 /* The children (a bit per slot) that some ray enters, of those in `valid` (a lane mask). */
 ALWAYS_INLINE uint wide_entered(const Lanes cn[PACKET], const Lanes cf[PACKET], lanes_mask_t valid)
 {
@@ -83,12 +79,15 @@ ALWAYS_INLINE uint wide_entered(const Lanes cn[PACKET], const Lanes cf[PACKET], 
     return lane_bits(in & valid);
 }
 
+/* The step's outputs from the children's intervals and refs (by slot) and the children
+ * `entered` (wide_entered): the nearest becomes *ref, near, far, the others go to
+ * pushed[0 .. n-2] farthest first, so the nearest but one is popped next; returns n. Equal
+ * distances keep slot order. */
 ALWAYS_INLINE int wide_children(const Lanes cn[PACKET], const Lanes cf[PACKET], uint entered,
                          const uint refs[ACCEL_MAX_CHILDREN], uint *ref, float near[PACKET],
                          float far[PACKET], StackEntry pushed[ACCEL_MAX_CHILDREN - 1])
 {
     const int n = popcount(entered);
-#if WIDE_ORDERED
     if (n == 2) {  /* the common case of several: one comparison */
         const int c0 = __builtin_ctz(entered), c1 = __builtin_ctz(entered & (entered - 1u));
         const int near_first = wide_key(cn, cf, c1) <= wide_key(cn, cf, c0);  /* ties: slot order */
@@ -117,10 +116,6 @@ ALWAYS_INLINE int wide_children(const Lanes cn[PACKET], const Lanes cf[PACKET], 
         wide_take(slot[n - 1], refs, cn, cf, ref, near, far);
         return n;
     }
-#else
-    for (int j = 0; entered & (entered - 1u); entered &= entered - 1u, ++j)
-        wide_take(__builtin_ctz(entered), refs, cn, cf, &pushed[j].ref, pushed[j].near, pushed[j].far);
-#endif
     if (entered) wide_take(__builtin_ctz(entered), refs, cn, cf, ref, near, far);
     return n;
 }
@@ -150,8 +145,8 @@ ALWAYS_INLINE int accel_step(__global const uchar *image, RAY_PRE_SPACE const Ra
 #if !WIDE_ORDERED
 /* The any-hit walk's stack (trace.cl): a frame per node whose children are not all taken yet,
  * holding the node's ref, the intervals its test left and the children still to visit (`todo`,
- * a bit per slot). Children are taken highest slot first, the order wide_children's stack gives,
- * so the walk, its counts and its hits are the same as through accel_step; but a node costs one
+ * a bit per slot). Children are taken highest slot first, the order in which the walk took them
+ * when it pushed an entry per child (its counts and hits are the same); but a node costs one
  * frame written whole, where it cost a stack entry copied out of the lanes per child pushed, and
  * only the refs of the children taken are read (AO kernel, Conference, interleaved pairs: bvh4
  * 1.05x, cwbvh 1.05-1.07x; 1.08x and 1.10x with the refs read as taken). */

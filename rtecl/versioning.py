@@ -63,6 +63,11 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+8a7225b9f095": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "final review of 16/16: wide_children's slot-order path, which no kernel called once the any-hit "
+        "walk kept frames, removed (kernels/wide.h): every counter, cycle, channel's bytes, latency "
+        "histogram and pixel of the 72-run dump identical"),
     "0.1.0+7e3241753819": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "review mend of 16/16: a stack overflow in the wide BVHs' any-hit walk counted in frames "
