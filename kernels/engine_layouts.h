@@ -38,14 +38,14 @@ typedef struct { ulong ready; } CacheFill;                                      
 #define TF_OVERFLOW 8u  /* no stack entry left for a bottom tree's exit entry */
 #define TF_INDEXED 16u  /* vertex layout INDEXED: the triangle's index record has arrived */
 typedef struct {
-    ulong ready; ulong since; uint state; uint flags; uint ref; uint sp;
-    uint nrays; uint treelet; uint pad[2]; uint inst[4];
-    float near[4]; float far[4]; float best_t[4]; float tmax[4];
-    RayPre pre[4];
+    ulong ready; uint state; uint flags; uint ref; uint sp; uint treelet; uint nrays;
+    float near[4]; float far[4];
+    float best_t[4]; RayPre pre[4];
+    uint inst[4]; float tmax[4];
     float tmin[4]; uint rflags[4]; uint lane_state[4]; uint id[4];
     Hit hit[4];
     uint spawn[4]; uint slot[4]; uint lane_sp[4]; Ray ray[4];
-    uint pad_end[4];
+    ulong since; uint pad_end[6];
 } EngineThread;                                                                       /* 640 B */
 
 typedef struct {

@@ -63,6 +63,12 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+ba7377499a4b": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "issue 16/16: the engine thread's fields reordered so that a traversal pass reads four of its "
+        "64 B lines, where it read five (kernels/engine_layouts.h EngineThread, records.py ENGINE_THREAD): "
+        "every counter, cycle, channel's bytes, latency histogram and pixel of the 72-run dump identical, "
+        "and the reference matrix without a difference"),
     "0.1.0+8a7225b9f095": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "final review of 16/16: wide_children's slot-order path, which no kernel called once the any-hit "

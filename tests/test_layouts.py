@@ -40,6 +40,20 @@ def test_struct_matches_dtype(rt, struct):
         assert got[i + 1] == dtype.fields[f][1], f"offsetof({struct}, {f})"
 
 
+def test_thread_record_keeps_a_traversal_pass_in_four_lines():
+    """A traversal pass reads the thread's registers, intervals, hits so far and slab terms: they
+    must stay in the record's first four 64 B lines (records.py ENGINE_THREAD), and every per-lane
+    array 16 B aligned."""
+    t = R.ENGINE_THREAD
+    for name in ("ready", "state", "flags", "ref", "sp", "treelet", "near", "far", "best_t"):
+        assert t.fields[name][1] + t.fields[name][0].itemsize <= 256, name
+    pre = t.fields["pre"][1]
+    for k in range(4):  # each ray's org and invd, the first 24 B of its RayPre
+        assert pre + k * L.RAY_PRE.itemsize + 24 <= 256
+    assert all(t.fields[n][1] % 16 == 0 for n in t.names if t.fields[n][0].shape == (4,)), t.fields
+    assert t.itemsize == 10 * 64
+
+
 def test_noderef_round_trip():
     idx = np.array([0, 1, 12345, L.NodeRef.INDEX_MASK])
     for kind in (L.NodeRef.INNER, L.NodeRef.TRIANGLE, L.NodeRef.INSTANCE):

@@ -41,19 +41,22 @@ CACHE_EMPTY = 0xFFFFFFFF
 #: (0 world, k + 1 inside instance k), ``slot`` its queue record in the treelet pool (0xFFFFFFFF:
 #: none), ``lane_sp`` the depth of its own stack (defer crossing). Unused lanes have near > far.
 #: The fields are in the order the passes use them, so that one touches few of the simulating
-#: CPU's 64 B lines: a traversal pass the first five (the registers, the intervals, the rays'
-#: slab terms), a geometry pass the next two; with 8 units the records outgrow its first-level
-#: cache. ``pad_end`` makes a record 10 whole lines, so that each starts a line.
+#: CPU's 64 B lines: a traversal pass the first four (the registers and the intervals in the
+#: first, then the hits found so far and the rays' slab terms, the triangle test's terms beside
+#: them), a geometry pass the first seven (those, the rays' bounds and flags, the hits); with 8 units the records outgrow its
+#: first-level cache (Conference 128x128x16, 8 units, PoCL under cachegrind: 118.1 -> 105.0
+#: first-level read misses a ray, where a traversal pass touched five lines). ``pad_end`` makes a
+#: record 10 whole lines, so that each starts a line; every array of a lane each starts 16 B aligned.
 ENGINE_THREAD = record_dtype(
     [
-        ("ready", U8), ("since", U8), ("state", U4), ("flags", U4), ("ref", U4), ("sp", U4),
-        ("nrays", U4), ("treelet", U4), ("pad", U4, 2), ("inst", U4, PACKET),
-        ("near", F4, PACKET), ("far", F4, PACKET), ("best_t", F4, PACKET), ("tmax", F4, PACKET),
-        ("pre", RAY_PRE, PACKET),
+        ("ready", U8), ("state", U4), ("flags", U4), ("ref", U4), ("sp", U4), ("treelet", U4), ("nrays", U4),
+        ("near", F4, PACKET), ("far", F4, PACKET),
+        ("best_t", F4, PACKET), ("pre", RAY_PRE, PACKET),
+        ("inst", U4, PACKET), ("tmax", F4, PACKET),
         ("tmin", F4, PACKET), ("rflags", U4, PACKET), ("lane_state", U4, PACKET), ("id", U4, PACKET),
         ("hit", HIT, PACKET),
         ("spawn", U4, PACKET), ("slot", U4, PACKET), ("lane_sp", U4, PACKET), ("ray", RAY, PACKET),
-        ("pad_end", U4, PACKET),
+        ("since", U8), ("pad_end", U4, 6),
     ],
     10 * 64,
 )
