@@ -63,6 +63,10 @@ def _sources() -> list[tuple[str, Path]]:
 #: the 72-run exactness dump coming out identical at both; any later change to a model source
 #: makes a new version, as it must.
 EQUIVALENT = {
+    "0.1.0+b804c34be994": (
+        "0.1.0+ac2e1cb4cb95", "e8cdbbc",
+        "review mend of 16/16: the thread record's comment reflowed (rtecl/engine/records.py): every "
+        "counter, cycle, channel's bytes, latency histogram and pixel of the 72-run dump identical"),
     "0.1.0+ba7377499a4b": (
         "0.1.0+ac2e1cb4cb95", "e8cdbbc",
         "issue 16/16: the engine thread's fields reordered so that a traversal pass reads four of its "

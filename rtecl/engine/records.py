@@ -43,10 +43,11 @@ CACHE_EMPTY = 0xFFFFFFFF
 #: The fields are in the order the passes use them, so that one touches few of the simulating
 #: CPU's 64 B lines: a traversal pass the first four (the registers and the intervals in the
 #: first, then the hits found so far and the rays' slab terms, the triangle test's terms beside
-#: them), a geometry pass the first seven (those, the rays' bounds and flags, the hits); with 8 units the records outgrow its
-#: first-level cache (Conference 128x128x16, 8 units, PoCL under cachegrind: 118.1 -> 105.0
-#: first-level read misses a ray, where a traversal pass touched five lines). ``pad_end`` makes a
-#: record 10 whole lines, so that each starts a line; every array of a lane each starts 16 B aligned.
+#: them), a geometry pass the first seven (those, the rays' bounds and flags, the hits); with 8
+#: units the records outgrow its first-level cache (Conference 128x128x16, 8 units, PoCL under
+#: cachegrind: 118.1 -> 105.0 first-level read misses a ray, where a traversal pass touched five
+#: lines). ``pad_end`` makes a record 10 whole lines, so that each starts a line; every per-lane
+#: array starts 16 B aligned.
 ENGINE_THREAD = record_dtype(
     [
         ("ready", U8), ("state", U4), ("flags", U4), ("ref", U4), ("sp", U4), ("treelet", U4), ("nrays", U4),
