@@ -6,6 +6,7 @@ import pytest
 
 from rtecl import layouts as L
 from rtecl.engine import records as R
+from rtecl.engine.config import PACKET
 from rtecl.kernels import KERNEL_DIR
 
 #: Every record with a C mirror: the images' (kernels/layouts.h) and the engine's.
@@ -44,13 +45,14 @@ def test_thread_record_keeps_a_traversal_pass_in_four_lines():
     """A traversal pass reads the thread's registers, intervals, hits so far and slab terms: they
     must stay in the record's first four 64 B lines (records.py ENGINE_THREAD), and every per-lane
     array 16 B aligned."""
-    t = R.ENGINE_THREAD
+    t, lanes = R.ENGINE_THREAD, (PACKET,)
     for name in ("ready", "state", "flags", "ref", "sp", "treelet", "near", "far", "best_t"):
         assert t.fields[name][1] + t.fields[name][0].itemsize <= 256, name
     pre = t.fields["pre"][1]
-    for k in range(4):  # each ray's org and invd, the first 24 B of its RayPre
-        assert pre + k * L.RAY_PRE.itemsize + 24 <= 256
-    assert all(t.fields[n][1] % 16 == 0 for n in t.names if t.fields[n][0].shape == (4,)), t.fields
+    slab_bytes = L.RAY_PRE.fields["invd"][1] + L.RAY_PRE.fields["invd"][0].itemsize  # org, then invd
+    for k in range(PACKET):
+        assert pre + k * L.RAY_PRE.itemsize + slab_bytes <= 256
+    assert all(t.fields[n][1] % 16 == 0 for n in t.names if t.fields[n][0].shape == lanes), t.fields
     assert t.itemsize == 10 * 64
 
 

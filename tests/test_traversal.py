@@ -232,7 +232,8 @@ def test_any_hit_stack_holds_a_frame_per_node(rt, accel):
     depth = int(img.header["max_depth"])
     res = Tracer(img, rt, stack_size=depth).trace(rays, any_hit=True)
     np.testing.assert_array_equal(res.hit, brute_force(sc, rays)[1] >= 0)
-    with pytest.raises(StackOverflowError, match=r"ray \d+: traversal stack overflow \(1 frames; .* levels deep\)"):
+    overflow = r"ray \d+: traversal stack overflow \(1 frames; .* levels deep\)"
+    with pytest.raises(StackOverflowError, match=overflow):
         Tracer(img, rt, stack_size=1).trace(rays, any_hit=True)
 
 
